@@ -35,6 +35,7 @@ from .room_segmentation import (
     hydra_room_metrics,
     score_rooms_hydra,
 )
+from .synthetic_gt import dataset_openlex3d_ground_truth, synthetic_openlex3d_ground_truth, synthetic_prompts, world_openlex3d_ground_truth  # noqa: F401
 
 __all__ = [
     "AteResult",
