@@ -185,14 +185,24 @@ def run_hysteresis(
     params: HysteresisParams,
     state: HysteresisState | None = None,
     unroll: int = 1,
+    block: int | None = None,
 ) -> Tuple[HysteresisState, jax.Array]:
-    """Run :func:`hysteresis_step` over ``scores`` ``(T,)`` with ``lax.scan``.
+    """Run :func:`hysteresis_step` over ``scores`` ``(T,)``; returns ``(final state, triggers)``.
 
-    Returns the final state and the ``(T,)`` bool triggers. Jittable; ``jax.vmap`` over
-    ``scores`` and/or ``params`` for many sequences or parameter sets. ``unroll`` is
-    the scan unrolling factor (speed only; results are identical). On XLA:CPU
-    unrolling makes this loop slower (measured: 100,000 frames x 64 parameter sets
-    take ~2.7x longer with ``unroll=16`` than with 1), hence the default 1.
+    The triggers are ``(T,)`` bool. Jittable; ``jax.vmap`` over ``scores`` and/or ``params``
+    for many sequences or parameter sets.
+
+    Long sequences are run in *blocks* (``block`` frames each; ``None`` picks 1024 when
+    ``T >= 16384``, else one plain ``lax.scan``; ``0`` forces the plain scan). All blocks
+    are stepped at once from guessed start states, then each block is re-run from its
+    predecessor's end state until no start state changes. At that fixed point every
+    block started from the exact state the sequential recursion reaches there, so the
+    result is *identical* to the plain scan (same arithmetic, frame by frame), not an
+    approximation. It terminates: after pass ``k`` the first ``k`` blocks are exact. It is
+    fast because the detector forgets: a trigger resets it to one fixed state, so a
+    wrong guess stops mattering at the next trigger, and two or three passes usually
+    suffice. ``unroll`` is the scan unrolling factor (speed only; on XLA:CPU 1 is
+    fastest).
     """
     scores = jnp.asarray(scores)
     if state is None:
@@ -201,4 +211,79 @@ def run_hysteresis(
     def body(carry: HysteresisState, s: jax.Array) -> Tuple[HysteresisState, jax.Array]:
         return hysteresis_step(carry, s, params)
 
-    return jax.lax.scan(body, state, scores, unroll=unroll)
+    n = scores.shape[0]
+    if block is None:
+        block = 1024 if n >= 16 * 1024 else 0
+    if block <= 0 or n < 2 * block:
+        return jax.lax.scan(body, state, scores, unroll=unroll)
+
+    n_blocks = n // block
+    warm = block // 4
+    head = scores[: n_blocks * block].reshape(n_blocks, block)
+    # broadcast the start state to a common shape (params may carry sweep axes)
+    proto, _ = hysteresis_step(state, scores[0], params)
+    state = jax.tree_util.tree_map(lambda s, p: jnp.broadcast_to(s, p.shape).astype(p.dtype), state, proto)
+    tmap = jax.tree_util.tree_map
+
+    def scan_from(st, seg):
+        return jax.lax.scan(body, st, seg, unroll=unroll)
+
+    def run_blocks(starts: HysteresisState, segs: jax.Array):
+        # blocks side by side, time-major (contiguous slices per step)
+        extra = starts.confidence.ndim - 1
+        def blk_body(carry, col):
+            return hysteresis_step(carry, col.reshape(col.shape + (1,) * extra), params)
+        ends, trig = jax.lax.scan(blk_body, starts, segs.T, unroll=unroll)
+        return ends, jnp.moveaxis(trig, 0, 1)
+
+    def shift(first: HysteresisState, ends: HysteresisState) -> HysteresisState:
+        return tmap(lambda f, e: jnp.concatenate([f[None], e[:-1]], 0), first, ends)
+
+    def differ(a: HysteresisState, b: HysteresisState) -> jax.Array:
+        # The dynamics see the room length only through `length >= min_room_length`,
+        # so states that agree in confidence, armed and min(length, min_room_length)
+        # produce identical triggers from then on; the exact final length is
+        # recovered from the triggers below.
+        cap = params.min_room_length
+        return (
+            jnp.any(a.confidence != b.confidence)
+            | jnp.any(a.armed != b.armed)
+            | jnp.any(jnp.minimum(a.room_length, cap) != jnp.minimum(b.room_length, cap))
+        )
+
+    # Pass 1. Block 0 from the exact state; block b >= 1 from a guess (the initial
+    # state) that first runs over the `warm` frames before the block, so that it has
+    # usually forgotten the guess by the time the block starts.
+    end0, trig0 = scan_from(state, head[0])
+    warm_idx = (jnp.arange(1, n_blocks) * block)[:, None] + jnp.arange(-warm, 0)[None, :]
+    guess = tmap(lambda s: jnp.broadcast_to(s, (n_blocks - 1,) + s.shape), state)
+    starts_rest, _ = run_blocks(guess, scores[warm_idx])
+    ends_rest, trig_rest = run_blocks(starts_rest, head[1:])
+    starts = tmap(lambda f, r: jnp.concatenate([f[None], r], 0), state, starts_rest)
+    ends = tmap(lambda f, r: jnp.concatenate([f[None], r], 0), end0, ends_rest)
+    trig = jnp.concatenate([trig0[None], trig_rest], 0)
+
+    # Exact check: block b's start must equal block b-1's end. By induction from
+    # block 0 (exact), agreement everywhere means every block is exact. Otherwise
+    # iterate to the fixed point (rarely needed).
+    def cond(carry):
+        return carry[3]
+
+    def step(carry):
+        starts, ends, _, _ = carry
+        new_starts = shift(state, ends)
+        new_ends, new_trig = run_blocks(new_starts, head)
+        return new_starts, new_ends, new_trig, differ(new_starts, starts)
+
+    carry = (starts, ends, trig, differ(shift(state, ends), starts))
+    _, ends, trig, _ = jax.lax.while_loop(cond, step, carry)
+    last = tmap(lambda e: e[-1], ends)
+    triggers = trig.reshape((n_blocks * block,) + trig.shape[2:])
+    if n_blocks * block < n:
+        last, tail = jax.lax.scan(body, last, scores[n_blocks * block:], unroll=unroll)
+        triggers = jnp.concatenate([triggers, tail], 0)
+    # exact room length: frames since the last trigger (or since the start)
+    t = jnp.arange(n).reshape((n,) + (1,) * (triggers.ndim - 1))
+    last_trigger = jnp.max(jnp.where(triggers, t, -1), axis=0)
+    length = jnp.where(last_trigger >= 0, n - 1 - last_trigger, state.room_length + n)
+    return jdc.replace(last, room_length=length.astype(jnp.int32)), triggers

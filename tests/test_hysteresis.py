@@ -195,3 +195,47 @@ def test_float32_and_float64_agree():
 def test_bad_parameters_raise(kwargs, match):
     with pytest.raises(LexisgError, match=match):
         hysteresis_params(**kwargs)
+
+
+# --- blocked runs (long sequences): identical to the plain scan -------------------------
+
+_TB = 200  # 12 blocks of 16 plus a tail of 8
+_run_plain = jax.jit(lambda s, p: run_hysteresis(s, p, block=0))
+_run_blocked = jax.jit(lambda s, p: run_hysteresis(s, p, block=16))
+_run_blocked_vmap = jax.jit(jax.vmap(lambda s, p: run_hysteresis(s, p, block=16), (None, 0)))
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), p_cue=st.sampled_from([0.05, 0.3, 0.7]))
+def test_blocked_run_is_identical_to_the_plain_scan(seed, p_cue):
+    rng = np.random.default_rng(seed)
+    # persistent cues and long quiet stretches (some parameter sets never trigger in a
+    # block, which is where a guessed block start cannot be forgotten)
+    scores = jnp.asarray(np.where(rng.uniform(size=_TB) < p_cue, rng.uniform(0.5, 1.0, _TB),
+                                  rng.uniform(0.0, 0.6, _TB)))
+    sweep = hysteresis_params(
+        threshold=rng.uniform(0.4, 0.9, 6), persistence=rng.integers(1, 6, 6),
+        min_room_length=rng.integers(1, 40, 6), decay=rng.choice([0.5, 1.0, 2.0], 6),
+        release=np.full(6, 0.4),
+    )
+    ref_state, ref = _run_plain(scores, sweep)
+    vstate, vtrig = _run_blocked_vmap(scores, sweep)  # (sets, T): vmap puts sets first
+    for state, trig in (_run_blocked(scores, sweep), (vstate, vtrig.T)):
+        np.testing.assert_array_equal(np.asarray(trig), np.asarray(ref))
+        for a, b in zip(jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(ref_state)):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_blocked_run_needs_the_fixed_point_when_the_guess_is_wrong():
+    # The detector never triggers (cue below threshold): block starts are never
+    # forgotten, and the confidence leaks from a non-zero initial state; the result
+    # must still equal the plain scan, including the exact room length.
+    scores = jnp.full((_TB,), 0.45)
+    params = _params(persistence=5, min_room_length=500, decay=0.5)
+    start = initial_hysteresis_state(params)
+    start = type(start)(confidence=jnp.asarray(4.0), armed=jnp.asarray(True), room_length=jnp.asarray(7, jnp.int32))
+    ref_state, ref = run_hysteresis(scores, params, start, block=0)
+    state, trig = run_hysteresis(scores, params, start, block=16)
+    np.testing.assert_array_equal(np.asarray(trig), np.asarray(ref))
+    assert int(state.room_length) == 7 + _TB == int(ref_state.room_length)
+    assert float(state.confidence) == float(ref_state.confidence)
