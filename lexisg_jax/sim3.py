@@ -31,6 +31,7 @@ everywhere, the identity included. ``log`` is valid up to a rotation angle of pi
 
 from __future__ import annotations
 
+import math
 from typing import Tuple
 
 import jax
@@ -39,7 +40,7 @@ import numpy as onp
 from jax import numpy as jnp
 from jaxlie import SO3
 from jaxlie._base import MatrixLieGroup
-from jaxlie.utils import broadcast_leading_axes, register_lie_group
+from jaxlie.utils import broadcast_leading_axes, get_epsilon, register_lie_group
 from typing_extensions import override
 
 __all__ = ["Sim3"]
@@ -51,25 +52,30 @@ _SERIES_TERMS = 41  # sigma^k / k!, k = 0..40: converged to < 1e-23 for |sigma| 
 _SERIES_RADIUS = 4.0
 _THETA_SQ_TAYLOR = 0.01  # theta < 0.1 uses the series in theta^2
 
-# M[n, k] = 1 / (n + k + 1), so that m_n(sigma) = sum_k sigma^k / k! * M[n, k].
-_MOMENT_MATRIX = 1.0 / (
-    onp.arange(_N_MOMENTS)[:, None] + onp.arange(_SERIES_TERMS)[None, :] + 1.0
+# C[n, k] = 1 / (k! (n + k + 1)), so that m_n(sigma) = sum_k C[n, k] sigma^k.
+_SERIES_COEFFS = onp.array(
+    [
+        [1.0 / (math.factorial(k) * (n + k + 1)) for k in range(_SERIES_TERMS)]
+        for n in range(_N_MOMENTS)
+    ]
 )
-_INV_FACTORIAL_RATIOS = 1.0 / onp.maximum(onp.arange(_SERIES_TERMS), 1.0)
 
 
 def _moments(sigma: jax.Array) -> jax.Array:
     """``m_n(sigma) = integral_0^1 u^n exp(sigma u) du`` for n = 0..8, shape ``(*, 9)``."""
     dtype = sigma.dtype
     small = jnp.abs(sigma) <= _SERIES_RADIUS
-    # Power series near zero (evaluated on a safe input elsewhere).
-    s_ser = jnp.where(small, sigma, 0.0)
-    ratios = jnp.asarray(_INV_FACTORIAL_RATIOS, dtype)
-    factors = jnp.where(
-        jnp.arange(_SERIES_TERMS) == 0, 1.0, s_ser[..., None] * ratios
-    )
-    powers = jnp.cumprod(factors, axis=-1)  # sigma^k / k!
-    series = powers @ jnp.asarray(_MOMENT_MATRIX.T, dtype)
+    # Power series near zero (evaluated on a safe input elsewhere). The powers
+    # sigma^0 .. sigma^(K-1) come from repeated doubling ([1, s] -> [1, s, s^2,
+    # s^3] -> ...), a handful of operations that compile and differentiate far
+    # faster than a cumprod or a Horner chain of K steps.
+    s_ser = jnp.where(small, sigma, 0.0)[..., None]
+    powers = jnp.concatenate([jnp.ones_like(s_ser), s_ser], axis=-1)
+    step = s_ser * s_ser  # s^2, then s^4, s^8, ...
+    while powers.shape[-1] < _SERIES_TERMS:
+        powers = jnp.concatenate([powers, powers * step], axis=-1)
+        step = step * step
+    series = powers[..., :_SERIES_TERMS] @ jnp.asarray(_SERIES_COEFFS.T, dtype)
     # Upward recurrence m_n = (e^s - n m_{n-1}) / s, stable for |s| > 4.
     s_rec = jnp.where(small, 2.0 * _SERIES_RADIUS, sigma)
     e = jnp.exp(s_rec)
@@ -130,6 +136,41 @@ def _skew(v: jax.Array) -> jax.Array:
         ],
         axis=-2,
     )
+
+
+def _rotate(wxyz: jax.Array, p: jax.Array) -> jax.Array:
+    """Rotate points ``p (*, 3)`` by unit quaternions ``wxyz (*, 4)``.
+
+    ``p + 2 w (v x p) + 2 v x (v x p)``. Used instead of ``SO3.apply``, which
+    promotes float32 points to float64 when x64 is enabled (its padding zeros
+    take the default dtype).
+    """
+    w, v = wxyz[..., :1], wxyz[..., 1:]
+    uv = 2.0 * jnp.cross(v, p)
+    return p + w * uv + jnp.cross(v, uv)
+
+
+def _so3_log(wxyz: jax.Array) -> jax.Array:
+    """Rotation vector of unit quaternions ``(*, 4)``, angle in ``[0, pi]``.
+
+    As ``jaxlie.SO3.log`` (Taylor branch near the identity, double ``where``),
+    but without its special case for ``|w| < eps``, which freezes the angle at
+    pi and so drops the derivative of the angle along the rotation axis for
+    angles within ~2 eps of pi. ``atan2(|v|, w)`` is smooth there.
+    """
+    # q and -q are the same rotation: take the one with w >= 0.
+    sign = jnp.where(wxyz[..., :1] < 0.0, -1.0, 1.0)
+    w, v = sign[..., 0] * wxyz[..., 0], sign * wxyz[..., 1:]
+    norm_sq = jnp.sum(v**2, axis=-1)
+    use_taylor = norm_sq < get_epsilon(norm_sq.dtype)
+    norm_safe = jnp.sqrt(jnp.where(use_taylor, 1.0, norm_sq))
+    w_safe = jnp.where(use_taylor, w, 1.0)
+    factor = jnp.where(
+        use_taylor,
+        2.0 / w_safe - 2.0 / 3.0 * norm_sq / w_safe**3,
+        2.0 * jnp.arctan2(norm_safe, w) / norm_safe,
+    )
+    return factor[..., None] * v
 
 
 def _w_matrix(sigma: jax.Array, omega: jax.Array) -> jax.Array:
@@ -261,7 +302,8 @@ class Sim3(MatrixLieGroup):
         assert target.shape[-1:] == (3,)
         self, target = broadcast_leading_axes((self, target))
         return (
-            self.scale()[..., None] * (self.rotation() @ target) + self.translation()
+            self.scale()[..., None] * _rotate(self.rotation().wxyz, target)
+            + self.translation()
         )
 
     @override
@@ -269,7 +311,7 @@ class Sim3(MatrixLieGroup):
         self, other = broadcast_leading_axes((self, other))
         rot = self.rotation() @ other.rotation()
         trans = (
-            self.scale()[..., None] * (self.rotation() @ other.translation())
+            self.scale()[..., None] * _rotate(self.rotation().wxyz, other.translation())
             + self.translation()
         )
         return Sim3.from_rotation_translation_log_scale(
@@ -289,7 +331,7 @@ class Sim3(MatrixLieGroup):
 
     @override
     def log(self) -> jax.Array:
-        omega = self.rotation().log()
+        omega = _so3_log(self.rotation().wxyz)
         sigma = self.log_scale()
         w = _w_matrix(sigma, omega)
         rho = _solve3(w, self.translation())
@@ -318,7 +360,7 @@ class Sim3(MatrixLieGroup):
     def inverse(self) -> "Sim3":
         rot_inv = self.rotation().inverse()
         inv_s = jnp.exp(-self.log_scale())
-        trans = -inv_s[..., None] * (rot_inv @ self.translation())
+        trans = -inv_s[..., None] * _rotate(rot_inv.wxyz, self.translation())
         return Sim3.from_rotation_translation_log_scale(
             rot_inv, trans, -self.log_scale()
         )
