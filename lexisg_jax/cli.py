@@ -1,0 +1,496 @@
+"""The ``lexisg`` command: ``demo``, ``run``, ``eval`` and ``optimize``.
+
+Exit codes
+----------
+0  success.
+2  a user mistake: bad option, missing file or folder, missing weights or package,
+   unreadable input (one line on stderr, no traceback).
+3  the run finished but produced no usable map (every room failed).
+1  an unexpected internal error (traceback shown: please report it).
+130  interrupted.
+
+Front ends for ``run`` are named (``--reconstructor``, ``--cues``, ``--segmenter``) and
+built lazily by name, so a missing torch or upstream package is a one-line error only
+when that front end is asked for. ``simulated`` works on a ``lexisg-rgbd`` dataset
+folder (it needs the ground truth); the model names are those of
+the ``lexisg_jax.front_ends`` entry points (:mod:`lexisg_jax.plugins`) and take ``--<role>-opt KEY=VALUE`` options passed to
+their ``from_local`` (for example ``checkpoint=/path/model.pth``).
+
+XLA runs single-threaded (``XLA_FLAGS=--xla_cpu_multi_thread_eigen=false
+intra_op_parallelism_threads=1`` unless ``XLA_FLAGS`` is already set): the mapper's
+kernels are small, and on a busy CPU a multi-threaded XLA loses far more to thread
+hand-offs than it gains (the pose-graph solve ran 10-50x slower on the shared 2-core
+box). JAX compiles the mapper's kernels once per process; the compiled code is cached on
+disk in ``$LEXISG_JAX_CACHE`` (default ``~/.cache/lexisg_jax/jax``; ``off`` disables)
+so later runs start faster.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import re
+import sys
+import time
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence
+
+from .errors import LexisgError
+from .plugins import front_end_entry_points, load_front_end_entry
+
+__all__ = ["main", "build_parser", "enable_compilation_cache"]
+
+EXIT_OK, EXIT_INTERNAL, EXIT_USER, EXIT_NO_MAP, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+
+#: Front-end name -> "module:factory" (imported only when asked for).
+SIMULATED = "simulated"
+
+
+class UserError(LexisgError):
+    """A mistake in how the command was called (exit code 2)."""
+
+
+def enable_compilation_cache() -> Optional[str]:
+    """Point JAX's persistent compilation cache at ``$LEXISG_JAX_CACHE``; returns the folder."""
+    import jax
+
+    where = os.environ.get("LEXISG_JAX_CACHE", str(Path.home() / ".cache" / "lexisg_jax" / "jax"))
+    if where.lower() in ("off", "none", "0", ""):
+        return None
+    try:
+        Path(where).mkdir(parents=True, exist_ok=True)
+        jax.config.update("jax_compilation_cache_dir", where)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    except (OSError, AttributeError):
+        return None
+    return where
+
+
+def _x64() -> None:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+
+
+# --- argument parsing -----------------------------------------------------------------
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2
+        self.print_usage(sys.stderr)
+        sys.stderr.write(f"lexisg: error: {message}\n")
+        raise SystemExit(EXIT_USER)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{v} must be >= 1")
+    return v
+
+
+def _add_mapper_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("mapper")
+    g.add_argument("--mode", choices=("rooms", "sliding_window"), default="rooms",
+                   help="LEXI-SG rooms (default) or the sliding-window baseline")
+    g.add_argument("--batch-size", type=_positive_int, default=60, help="frames per reconstruction (paper: 60)")
+    g.add_argument("--window", type=_positive_int, default=30, help="sliding-window size (baseline only)")
+    g.add_argument("--no-loop-closure", action="store_true", help="disable loop closure")
+    g.add_argument("--min-room-length", type=_positive_int, default=None,
+                   help="frames before a room may end (default 25; demo: about 4 s of walking)")
+    g.add_argument("--persistence", type=_positive_int, default=None,
+                   help="hysteresis persistence, frames (default 8; demo: about 1.3 s of walking)")
+    g.add_argument("--no-exit-trigger", action="store_true",
+                   help="end rooms only on entering a cue (paper rule); default also cuts when a sustained cue ends")
+    g.add_argument("--no-objects", action="store_true", help="skip object lifting")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="lexisg", description="LEXI-SG: room-based monocular 3D scene-graph mapping (JAX back end)")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    d = sub.add_parser("demo", help="synthetic apartment -> render -> map (simulated front end) -> outputs + metrics")
+    d.add_argument("--out", default="lexisg_demo", help="output folder (default ./lexisg_demo)")
+    d.add_argument("--rooms", type=_positive_int, default=4, help="rooms besides the corridor (3..12, default 4)")
+    d.add_argument("--seed", type=int, default=1)
+    d.add_argument("--width", type=_positive_int, default=160)
+    d.add_argument("--height", type=_positive_int, default=120)
+    d.add_argument("--fps", type=float, default=6.0, help="walkthrough frame rate (frames per second of walking)")
+    d.add_argument("--noise", choices=("default", "zero"), default="default", help="simulated front-end noise")
+    d.add_argument("--baseline", action="store_true", help="also run the sliding-window baseline and compare ATE")
+    d.add_argument("--rerun", action="store_true", help="also write a rerun recording (needs rerun-sdk)")
+    d.add_argument("--no-progress", action="store_true")
+    _add_mapper_options(d)
+
+    r = sub.add_parser("run", help="map a dataset folder, an image folder or a video")
+    r.add_argument("input", help="lexisg-rgbd dataset folder, image folder or video file")
+    r.add_argument("--out", required=True, help="output folder")
+    for role, default in (("reconstructor", None), ("cues", None), ("segmenter", None)):
+        r.add_argument(f"--{role}", default=default, help=f"{role} front end by name ('{SIMULATED}' or a model name)")
+        r.add_argument(f"--{role}-opt", action="append", default=[], metavar="KEY=VALUE",
+                       help=f"option for the {role}'s from_local (repeatable), e.g. checkpoint=PATH")
+    r.add_argument("--stride", type=_positive_int, default=1, help="keep every n-th video frame")
+    r.add_argument("--max-frames", type=_positive_int, default=None)
+    r.add_argument("--no-progress", action="store_true")
+    _add_mapper_options(r)
+
+    e = sub.add_parser("eval", help="score a saved output folder against a dataset's ground truth")
+    e.add_argument("output", help="output folder of 'lexisg run' or 'lexisg demo' (holds scene_graph/)")
+    e.add_argument("--gt", required=True, help="lexisg-rgbd dataset folder with the ground truth")
+    e.add_argument("--json", action="store_true", help="print the scores as JSON")
+
+    o = sub.add_parser("optimize", help="optimise a pose-graph file (g2o SE(3) or LEXISG Sim(3) text)")
+    o.add_argument("input", help="graph file (.g2o, or a LEXISG_SIM3_GRAPH text file)")
+    o.add_argument("output", nargs="?", default=None, help="optimised graph file (same format); or --out")
+    o.add_argument("--out", dest="out", default=None, help="optimised graph file (same format as the input)")
+    o.add_argument("--robust", choices=("none", "huber", "cauchy"), default="none")
+    o.add_argument("--robust-scale", type=float, default=1.0)
+    o.add_argument("--max-iterations", type=_positive_int, default=100)
+    return p
+
+
+# --- helpers ---------------------------------------------------------------------------
+
+
+def _mapper_config(args: argparse.Namespace, fps: Optional[float] = None) -> Any:
+    """The MapperConfig of the options; with ``fps`` (the demo) the frame counts of the
+    room cut default to fixed walking times instead of fixed frame counts."""
+    from .mapper.config import MapperConfig
+
+    persistence = args.persistence or (max(3, round(1.3 * fps)) if fps else 8)
+    min_room = args.min_room_length or (max(10, round(4.2 * fps)) if fps else 25)
+    exit_persistence = max(2, round(0.8 * fps)) if fps else 5
+
+    overlap = 3
+    if args.mode == "sliding_window" and not overlap < args.window <= args.batch_size:
+        raise UserError(f"--window {args.window} must be above the overlap ({overlap}) and at most --batch-size ({args.batch_size})")
+    return MapperConfig(
+        mode=args.mode, max_batch=args.batch_size, window_size=args.window,
+        loop_closure=not args.no_loop_closure and args.mode == "rooms",
+        min_room_length=min_room, persistence=persistence, exit_persistence=exit_persistence,
+        exit_trigger=not args.no_exit_trigger, lift_objects=not args.no_objects,
+    )
+
+
+def _opts(pairs: Sequence[str], flag: str) -> Dict[str, Any]:
+    out: Dict[str, Any] = {}
+    for item in pairs:
+        if "=" not in item:
+            raise UserError(f"{flag} {item!r}: expected KEY=VALUE")
+        k, v = item.split("=", 1)
+        if not k.isidentifier():
+            raise UserError(f"{flag} {item!r}: {k!r} is not an option name")
+        low = v.lower()
+        if low.endswith((".pth", ".pt", ".safetensors", ".bin", ".ckpt")) and not Path(v).is_file():
+            raise UserError(f"{flag} {k}={v}: weights file not found")
+        out[k] = v
+    return out
+
+
+def _model_front_end(name: str, role: str, options: Dict[str, Any]) -> Any:
+    found = front_end_entry_points()
+    models = sorted(n for n in found if n != SIMULATED)
+    if name not in found or name == SIMULATED:
+        raise UserError(f"--{role} {name}: unknown front end; choose from {SIMULATED}, {', '.join(models)}")
+    try:
+        factory = load_front_end_entry(name)
+        return factory.from_local(**options)
+    except LexisgError:
+        raise
+    except ImportError as err:
+        raise UserError(f"--{role} {name}: missing package ({err}); install the model extras (pip install 'lexisg_jax[models]')") from None
+    except TypeError as err:
+        missing = re.findall(r"'(\w+)'", str(err)) if "missing" in str(err) else []
+        if missing:
+            need = " ".join(f"--{role}-opt {m}=PATH" for m in missing)
+            raise UserError(f"--{role} {name}: model files not given; pass {need} "
+                            "(weights: see models/weights_manifest.json)") from None
+        raise UserError(f"--{role} {name}: bad options ({err})") from None
+
+
+def _simulated(source: Any) -> Any:
+    try:
+        return load_front_end_entry(SIMULATED)
+    except (LexisgError, ImportError) as err:
+        raise UserError(f"the simulated front end is not available ({err})") from None
+
+
+def _print(msg: str = "") -> None:
+    print(msg, flush=True)
+
+
+def _summary(result: Any, scores: Any = None, label: str = "") -> List[str]:
+    rooms = result.live_rooms()
+    failed = result.failed_rooms()
+    lines = [
+        f"rooms: {len(rooms)} in the map ({len(result.rooms)} batches reconstructed, "
+        f"{sum(1 for r in result.rooms if r.merged_from)} loop-closure merges, {len(failed)} failed)",
+        f"objects: {sum(r.objects.count for r in rooms)}",
+        f"edges: {len(result.live_edges())} ({sum(1 for e in result.live_edges() if e.kind == 1)} loop closure)",
+        f"mapper time: {result.timing.mapper:.1f} s for {result.timing.frames} frames "
+        f"(front end {result.timing.front_end:.1f} s excluded; optimiser {result.timing.optimizer:.1f} s)",
+    ]
+    for r in failed:
+        lines.append(f"  failed room {r.id} (frames {r.segment[0]}..{r.segment[1]}): {r.reason}")
+    if scores is not None:
+        lines.append(f"ATE RMSE{label}: {scores.ate_rmse:.4f} m over {scores.keyframes} keyframes (Sim(3)-aligned, evo's method)")
+        if scores.chamfer is not None:
+            lines.append(f"chamfer distance: {scores.chamfer:.4f} m (accuracy {scores.accuracy:.4f}, completion {scores.completion:.4f})")
+        if scores.room_precision is not None:
+            lines.append(f"room precision / recall (Hydra): {scores.room_precision:.3f} / {scores.room_recall:.3f}")
+    return lines
+
+
+# --- commands ----------------------------------------------------------------------------
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    import numpy as onp
+    from tqdm.auto import tqdm
+
+    from .export import export_all
+    from .mapper.batch import map_sequence
+    from .mapper.evaluation import room_boxes_from, score_map
+    from .mapper.sliding_window import sliding_window_config
+    from .synthetic.camera import PinholeCamera
+    from .synthetic.floorplan import FloorPlanConfig
+    from .synthetic.sequence import CueThresholds, SyntheticSequence
+    from .synthetic.walkthrough import WalkthroughConfig, plan_walkthrough
+    from .synthetic.world import WorldConfig, make_world
+    from .viz import log_rerun, plot_timeline, plot_top_down
+
+    import importlib.util
+
+    missing = [pkg for mod, pkg in (("matplotlib", "matplotlib"), ("embreex", "embreex"))
+               if importlib.util.find_spec(mod) is None]
+    if missing:
+        raise UserError(f"missing package(s) {', '.join(missing)} for the demo's renderer and pictures: "
+                        f"pip install {' '.join(missing)}")
+    if not 3 <= args.rooms <= 12:
+        raise UserError(f"--rooms {args.rooms}: must be between 3 and 12")
+    if args.width < 16 or args.height < 12:
+        raise UserError("--width/--height: images must be at least 16 x 12 pixels")
+    if not args.fps > 0:
+        raise UserError(f"--fps {args.fps}: must be positive")
+    cfg = _mapper_config(args, fps=args.fps)
+    out = Path(args.out)
+    t_start = time.perf_counter()
+    _print("LEXI-SG demo on a SIMULATED front end: a procedural apartment rendered by ray casting; the")
+    _print("reconstructor, cue encoder and segmenter are simulations derived from ground truth with")
+    _print("model-like noise (models/simulated.py), NOT learned models. Numbers below are simulated results.")
+    world = make_world(WorldConfig(seed=args.seed, plan=FloorPlanConfig(n_rooms=args.rooms)))
+    walk = plan_walkthrough(world, WalkthroughConfig(seed=args.seed, revisits=1, fps=args.fps))
+    camera = PinholeCamera.from_fov(args.width, args.height, 90.0)
+    # Door cue: a door frame (or another room seen through it) fills >= 35 % of the
+    # view, i.e. the camera is at a doorway, not merely seeing a door across the room.
+    seq = SyntheticSequence(world, walk, camera, thresholds=CueThresholds(door=0.35),
+                            cache_size=walk.num_frames + 1)
+    n = walk.num_frames
+    _print(f"world: {len(world.plan.rooms)} rooms (seed {args.seed}), {n} frames at {args.width}x{args.height}")
+    bar = tqdm(range(n), desc="rendering", unit="frame", disable=args.no_progress)
+    images = onp.stack([seq.rgb(i) for i in bar])
+    sim = _simulated(seq)
+    noise = sim.SimulatedNoise.zero(seed=args.seed) if args.noise == "zero" else sim.SimulatedNoise(seed=args.seed)
+    fe = sim.make_simulated_frontend(seq, noise)
+    result = map_sequence(images, fe.reconstructor, fe.cue_encoder, fe.segmenter, cfg,
+                          timestamps=walk.timestamps, progress=not args.no_progress)
+    if not result.live_rooms():
+        _print("\n".join(_summary(result)))
+        sys.stderr.write("lexisg: no room could be reconstructed\n")
+        return EXIT_NO_MAP
+    gt_points = world.sample_point_cloud(100_000, seed=args.seed)[0]
+    boxes = room_boxes_from(world.plan.room_boxes())
+    scores = score_map(result, walk.timestamps, walk.poses_c2w, gt_points, boxes)
+    written = export_all(result, out)
+    align = scores.alignment
+    figs = [
+        plot_top_down(result, out / "map_top_down.png", gt_positions=walk.poses_c2w[:, :3, 3], align=align,
+                      title=f"LEXI-SG map, top-down (SIMULATED front end, ATE {scores.ate_rmse:.3f} m)"),
+        plot_timeline(result, out / "room_timeline.png", gt_room_ids=walk.room_ids,
+                      title="Room segmentation (SIMULATED cue encoder)"),
+    ]
+    metrics: Dict[str, Any] = {"simulated": True, "frames": n, "lexisg": scores.as_dict()}
+    lines = _summary(result, scores)
+    if args.baseline:
+        base = map_sequence(images, fe.reconstructor, fe.cue_encoder, None, sliding_window_config(cfg),
+                            timestamps=walk.timestamps, progress=not args.no_progress)
+        bs = score_map(base, walk.timestamps, walk.poses_c2w)
+        metrics["sliding_window"] = bs.as_dict()
+        lines.append(f"sliding-window baseline ATE RMSE: {bs.ate_rmse:.4f} m ({len(base.live_rooms())} windows)")
+    if args.rerun:
+        ok = log_rerun(result, save_path=str(out / "map.rrd"))
+        lines.append("rerun recording: " + (str(out / "map.rrd") if ok else "skipped (pip install rerun-sdk)"))
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=1), encoding="utf-8")
+    _print("")
+    _print("== LEXI-SG demo summary (SIMULATED front end) ==")
+    for line in lines:
+        _print(line)
+    _print(f"outputs in {out}/: scene_graph/, ply/ ({len(written['ply']['rooms'])} rooms, "
+           f"{len(written['ply']['objects'])} objects, map.ply), keyframes.tum, openlex3d/, "
+           f"{'dsg.json, ' if 'spark_dsg' in written else ''}metrics.json, "
+           + ", ".join(f.name for f in figs))
+    _print(f"total time: {time.perf_counter() - t_start:.1f} s")
+    return EXIT_OK
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    import numpy as onp
+
+    from .export import export_all
+    from .io.dataset import Dataset, VideoFile, open_rgb_stream
+    from .mapper.batch import map_sequence
+    from .viz import plot_timeline, plot_top_down
+
+    cfg = _mapper_config(args)
+    src = Path(args.input)
+    if not src.exists():
+        raise UserError(f"{src}: no such file or folder")
+    stream = open_rgb_stream(src)
+    if isinstance(stream, VideoFile):
+        stream = VideoFile(src, stride=args.stride, max_frames=args.max_frames)
+    if args.reconstructor is None:
+        raise UserError("--reconstructor: required (a model name, or 'simulated' for a dataset folder)")
+    if cfg.mode == "rooms" and args.cues is None:
+        raise UserError("--cues: required in rooms mode (transition cues); or use --mode sliding_window")
+    fronts: Dict[str, Any] = {}
+    sim_fe = None
+    for role in ("reconstructor", "cues", "segmenter"):
+        name = getattr(args, role)
+        if name is None:
+            fronts[role] = None
+            continue
+        if name == SIMULATED:
+            if not isinstance(stream, Dataset):
+                raise UserError(f"--{role} simulated: needs a lexisg-rgbd dataset folder (ground truth), got {src}")
+            if sim_fe is None:
+                sim = _simulated(stream)
+                sim_fe = sim.make_simulated_frontend(stream, sim.SimulatedNoise())
+            fronts[role] = {"reconstructor": sim_fe.reconstructor, "cues": sim_fe.cue_encoder,
+                            "segmenter": sim_fe.segmenter}[role]
+        else:
+            fronts[role] = _model_front_end(name, role, _opts(getattr(args, f"{role}_opt"), f"--{role}-opt"))
+    if isinstance(stream, VideoFile):
+        frames: Any = stream.read_all()
+    else:
+        frames = stream
+        if args.max_frames is not None:
+            frames = onp.stack([stream.rgb(i) for i in range(min(args.max_frames, stream.num_frames))])
+    result = map_sequence(frames, fronts["reconstructor"], fronts["cues"], fronts["segmenter"], cfg,
+                          timestamps=getattr(stream, "timestamps", None), progress=not args.no_progress)
+    out = Path(args.out)
+    if not result.live_rooms():
+        _print("\n".join(_summary(result)))
+        sys.stderr.write("lexisg: no room could be reconstructed\n")
+        return EXIT_NO_MAP
+    export_all(result, out)
+    plot_top_down(result, out / "map_top_down.png")
+    plot_timeline(result, out / "room_timeline.png",
+                  gt_room_ids=stream.room_ids if isinstance(stream, Dataset) else None)
+    for line in _summary(result):
+        _print(line)
+    _print(f"outputs in {out}/")
+    return EXIT_OK
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from .export import load_map
+    from .io.dataset import load_dataset
+    from .mapper.evaluation import room_boxes_from, score_map
+
+    out = Path(args.output)
+    if not (out / "scene_graph").is_dir():
+        raise UserError(f"{out}: no scene_graph/ folder (not an output of 'lexisg run' or 'lexisg demo')")
+    gt = Path(args.gt)
+    if not gt.is_dir():
+        raise UserError(f"{gt}: ground-truth dataset folder does not exist")
+    result = load_map(out / "scene_graph")
+    ds = load_dataset(gt)
+    points = ds.point_cloud()[0]
+    scores = score_map(result, ds.timestamps, ds.poses_c2w, points, room_boxes_from(ds.room_boxes()))
+    if args.json:
+        _print(json.dumps(scores.as_dict(), indent=1))
+    else:
+        for line in _summary(result, scores):
+            _print(line)
+    return EXIT_OK
+
+
+def cmd_optimize(args: argparse.Namespace) -> int:
+    from .optim import OptimizerConfig, cost, optimize
+
+    src = Path(args.input)
+    if not src.is_file():
+        raise UserError(f"{src}: no such file")
+    if args.output is not None and args.out is not None and args.output != args.out:
+        raise UserError("give the output file once (positional or --out)")
+    args.output = args.output or args.out
+    if args.output is None:
+        raise UserError("no output file: pass --out FILE")
+    if Path(args.output).is_dir():
+        raise UserError(f"--out {args.output}: is a folder, expected a file name")
+    first = ""
+    with open(src, encoding="utf-8", errors="replace") as f:
+        for line in f:
+            if line.strip() and not line.lstrip().startswith("#"):
+                first = line.split()[0]
+                break
+    robust = None if args.robust == "none" else args.robust
+    if not args.robust_scale > 0:
+        raise UserError(f"--robust-scale {args.robust_scale}: must be positive")
+    if first == "LEXISG_SIM3_GRAPH":
+        from .io import sim3_text as fmt
+
+        read, write, mode = fmt.read_sim3_graph, fmt.write_sim3_graph, "sim3"
+    else:
+        from .io import g2o as fmt
+
+        read, write, mode = fmt.read_g2o, fmt.write_g2o, "se3"
+    parsed = read(src)
+    graph, ids = (parsed[0], parsed[1]) if isinstance(parsed, tuple) else (parsed.graph, getattr(parsed, "ids", None))
+    config = OptimizerConfig(mode=mode, robust_loss=robust, robust_scale=args.robust_scale,
+                             max_iterations=args.max_iterations)
+    before = float(cost(graph, config))
+    t0 = time.perf_counter()
+    solved, info = optimize(graph, config)
+    seconds = time.perf_counter() - t0
+    after = float(cost(solved, config))
+    write(args.output, solved, ids) if ids is not None else write(args.output, solved)
+    _print(f"{src.name}: {mode.upper()} graph, cost before {before:.6g}, after {after:.6g} "
+           f"({int(info.iterations)} iterations, {'converged' if bool(info.converged) else 'not converged'}, {seconds:.2f} s)")
+    _print(f"wrote {args.output}")
+    return EXIT_OK
+
+
+COMMANDS = {"demo": cmd_demo, "run": cmd_run, "eval": cmd_eval, "optimize": cmd_optimize}
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point of the ``lexisg`` console script; returns the exit code."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exit_:
+        return int(exit_.code or 0)
+    os.environ.setdefault("XLA_FLAGS", SINGLE_THREAD_XLA)
+    try:
+        _x64()
+        enable_compilation_cache()
+        return COMMANDS[args.command](args)
+    except KeyboardInterrupt:
+        sys.stderr.write("lexisg: interrupted\n")
+        return EXIT_INTERRUPTED
+    except (LexisgError, FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError) as err:
+        msg = str(err).splitlines()[0] if str(err) else type(err).__name__
+        sys.stderr.write(f"lexisg {args.command}: error: {msg}\n")
+        return EXIT_USER
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,125 @@
+"""Export to Spark-DSG (MIT SPARK's ``spark_dsg``, the scene-graph format of Hydra).
+
+Layout of the :class:`spark_dsg.DynamicSceneGraph`:
+
+* ``ROOMS`` layer: one node per live room, symbol ``R<id>`` (the room record id);
+  ``position`` = the room frame's origin in the world, ``name`` = ``room_<id>``,
+  metadata ``{"room_id", "scale", "pose_wxyz_xyz_logs", "frames", "merged_from"}``;
+  the bounding box is the room cloud's axis-aligned box in the world.
+* ``OBJECTS`` layer: one node per object, symbol ``O<n>`` (running index), ``name``
+  = label, ``position`` = centroid (world), ``world_R_object`` = the principal axes
+  in the world, ``semantic_feature`` = the mean feature ``(D, 1)``, the bounding box
+  (world-axis aligned), metadata ``{"room_id", "label", "track_ids"}``.
+* Edges: room-room for every live room-graph edge (metadata ``kind``:
+  ``transition`` / ``loop_closure``; two edges between the same rooms are one
+  Spark-DSG edge, which is undirected and unique per pair), and room-object for
+  every object (parent).
+* Graph metadata: ``{"source": "lexisg_jax", "failed_rooms": {id: reason}}``.
+
+``spark_dsg`` is imported lazily: only this module needs it.
+"""
+
+from __future__ import annotations
+
+from os import PathLike
+from pathlib import Path
+from typing import Any, Dict, Tuple
+
+import numpy as onp
+
+from ..errors import LexisgError
+from ..mapper.state import MapResult
+from ..sim3 import Sim3
+
+__all__ = ["save_spark_dsg", "to_spark_dsg"]
+
+
+def _dsg() -> Any:
+    try:
+        import spark_dsg  # noqa: PLC0415
+    except ImportError:
+        raise LexisgError("spark_dsg is not installed: pip install spark-dsg") from None
+    return spark_dsg
+
+
+def _quat(dsg: Any, rot: onp.ndarray) -> Any:
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(rot).as_quat()
+    return dsg.Quaternion(float(w), float(x), float(y), float(z))
+
+
+def _bbox(dsg: Any, points: onp.ndarray) -> Any:
+    if points.shape[0] == 0:
+        return dsg.BoundingBox()
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    return dsg.BoundingBox(
+        dsg.BoundingBoxType.AABB,
+        ((hi - lo)).astype(onp.float32).reshape(3, 1),
+        ((hi + lo) / 2).astype(onp.float32).reshape(3, 1),
+        onp.eye(3, dtype=onp.float32),
+    )
+
+
+def to_spark_dsg(result: MapResult) -> Tuple[Any, Dict[str, int]]:
+    """Build the DynamicSceneGraph; returns it and counts ``{rooms, objects, room_edges, object_edges}``."""
+    dsg = _dsg()
+    graph = dsg.DynamicSceneGraph()
+    counts = {"rooms": 0, "objects": 0, "room_edges": 0, "object_edges": 0}
+    symbols: Dict[int, int] = {}
+    n_obj = 0
+    for room in result.live_rooms():
+        params = result.room_pose(room)
+        attrs = dsg.RoomNodeAttributes()
+        attrs.position = onp.asarray(params[4:7], onp.float64)
+        attrs.name = f"room_{room.id}"
+        attrs.bounding_box = _bbox(dsg, result.room_points_world(room))
+        attrs.metadata.add({
+            "room_id": int(room.id), "scale": float(onp.exp(params[7])),
+            "pose_wxyz_xyz_logs": [float(v) for v in params],
+            "frames": [int(f) for f in room.frame_ids], "merged_from": [int(v) for v in room.merged_from],
+        })
+        sym = dsg.NodeSymbol("R", room.id).value
+        graph.add_node(dsg.DsgLayers.ROOMS, sym, attrs)
+        symbols[room.id] = sym
+        counts["rooms"] += 1
+        for k in range(room.objects.count):
+            pts = result.object_points_world(room, k)
+            pose = result.object_pose_world(room, k)
+            rot = onp.asarray(Sim3(onp.asarray(pose)).rotation().as_matrix())
+            o = dsg.ObjectNodeAttributes()
+            o.position = onp.asarray(pose[4:7], onp.float64)
+            o.name = room.objects.labels[k]
+            o.world_R_object = _quat(dsg, rot)
+            o.semantic_feature = onp.asarray(room.objects.features[k], onp.float64).reshape(-1, 1)
+            o.bounding_box = _bbox(dsg, pts)
+            o.metadata.add({"room_id": int(room.id), "label": room.objects.labels[k],
+                            "track_ids": [int(t) for t in room.objects.track_ids[k]]})
+            osym = dsg.NodeSymbol("O", n_obj).value
+            n_obj += 1
+            graph.add_node(dsg.DsgLayers.OBJECTS, osym, o)
+            graph.insert_edge(sym, osym)
+            counts["objects"] += 1
+            counts["object_edges"] += 1
+    for e in result.live_edges():
+        a, b = symbols.get(e.a), symbols.get(e.b)
+        if a is None or b is None or graph.has_edge(a, b):
+            continue
+        attrs = dsg.EdgeAttributes()
+        attrs.metadata.add({"kind": e.kind_name, "inliers": int(e.inliers)})
+        graph.insert_edge(a, b, attrs)
+        counts["room_edges"] += 1
+    graph.metadata.add({
+        "source": "lexisg_jax",
+        "failed_rooms": {str(r.id): r.reason for r in result.failed_rooms()},
+    })
+    return graph, counts
+
+
+def save_spark_dsg(result: MapResult, path: str | PathLike) -> Dict[str, int]:
+    """Write the Spark-DSG JSON file (``DynamicSceneGraph.save``); returns the counts."""
+    graph, counts = to_spark_dsg(result)
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    graph.save(str(p))
+    return counts

@@ -1,0 +1,267 @@
+"""What the mapper knows: room records, edge records, the per-frame log, the result.
+
+These are host-side records (numpy arrays of data-dependent sizes) around the one
+pytree that is optimised, the :class:`~lexisg_jax.graph.RoomPoseGraph`. Room clouds
+and objects are stored in **room frames**; world coordinates are always derived
+from the current room poses (:meth:`MapResult.room_pose`), so optimisation never
+rewrites them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Dict, List, Optional, Tuple
+
+import numpy as onp
+
+from ..graph import EdgeKind, RoomPoseGraph
+from ..sim3 import Sim3
+from .config import MapperConfig
+from .objects import RoomObjects, empty_room_objects
+
+__all__ = [
+    "EdgeRecord",
+    "FrameLog",
+    "MapResult",
+    "RoomRecord",
+    "RoomStatus",
+    "Timing",
+    "compose_params",
+]
+
+
+class RoomStatus:
+    """``RoomRecord.status`` values."""
+
+    OK = "ok"
+    """Reconstructed and live in the graph."""
+    FAILED = "failed"
+    """The reconstructor raised or returned non-finite output (``reason`` says which)."""
+    MERGED = "merged"
+    """Replaced by a loop-closure merge (``merged_into`` names the new room)."""
+
+
+@dataclasses.dataclass
+class RoomRecord:
+    """One finalised room batch (or a merge of two)."""
+
+    id: int
+    """Index in :attr:`MapResult.rooms` (creation order)."""
+    frame_ids: onp.ndarray
+    """``(F,)`` stream ids of the batch, in batch order (frame 0 anchors the room)."""
+    segment: Tuple[int, int]
+    """First and last stream id of the segment the batch was drawn from."""
+    status: str = RoomStatus.OK
+    reason: str = ""
+    node: int = -1
+    """Node index in the room graph (-1 unless live)."""
+    local_poses: onp.ndarray = dataclasses.field(default_factory=lambda: onp.zeros((0, 8)))
+    """``(F, 8)`` camera-to-room Sim3 parameters of the batch frames."""
+    points: onp.ndarray = dataclasses.field(default_factory=lambda: onp.zeros((0, 3)))
+    """``(P, 3)`` voxel-downsampled room cloud, room frame."""
+    colors: onp.ndarray = dataclasses.field(default_factory=lambda: onp.zeros((0, 3)))
+    """``(P, 3)`` RGB in ``[0, 1]``."""
+    objects: RoomObjects = dataclasses.field(default_factory=empty_room_objects)
+    features: Optional[onp.ndarray] = None
+    """``(F, D)`` image features of the batch frames (loop-closure database)."""
+    images: Optional[onp.ndarray] = None
+    """``(F, H, W, 3)`` uint8 batch images (kept for merges and boundary pairs)."""
+    boundary_depth: Dict[int, onp.ndarray] = dataclasses.field(default_factory=dict)
+    """Depth maps of the boundary frames (stream id -> ``(H, W)``), for scale ratios."""
+    merged_from: Tuple[int, ...] = ()
+    merged_into: int = -1
+    closed: bool = True
+    """Ended by a trigger (False for the room still open at the end of the stream)."""
+
+    @property
+    def live(self) -> bool:
+        return self.status == RoomStatus.OK
+
+
+@dataclasses.dataclass
+class EdgeRecord:
+    """A room-room edge with the pair data it was fused from (for re-estimation)."""
+
+    a: int
+    """Room record of the edge's source (``Z ~= T_a^-1 T_b``)."""
+    b: int
+    kind: int
+    measured: onp.ndarray
+    """``(8,)`` fused ``Z_ab``."""
+    sqrt_info: onp.ndarray
+    """``(7, 7)``."""
+    p_ids: onp.ndarray
+    """``(M,)`` stream ids of the pair frames in room ``a``."""
+    q_ids: onp.ndarray
+    """``(M,)`` stream ids in room ``b``."""
+    T_pq: onp.ndarray
+    """``(M, 8)`` the model's pair poses (before the scale ratio is applied)."""
+    pair_valid: onp.ndarray
+    """``(M,)`` bool."""
+    inliers: int = 0
+    note: str = ""
+    """Why a weak edge was used, if it was."""
+    live: bool = True
+
+    @property
+    def kind_name(self) -> str:
+        return {EdgeKind.TRANSITION: "transition", EdgeKind.LOOP_CLOSURE: "loop_closure"}.get(
+            self.kind, "odometry"
+        )
+
+
+@dataclasses.dataclass
+class Timing:
+    """Seconds spent, split into front-end model calls and everything else."""
+
+    total: float = 0.0
+    front_end: float = 0.0
+    optimizer: float = 0.0
+    frames: int = 0
+
+    @property
+    def mapper(self) -> float:
+        """Mapper time excluding front-end model calls."""
+        return self.total - self.front_end
+
+    def frames_per_second(self) -> float:
+        return self.frames / self.mapper if self.mapper > 0 else float("inf")
+
+
+class FrameLog:
+    """Per-frame record (grows by doubling): id, time, score, confidence, trigger, room."""
+
+    _FIELDS = (
+        ("frame_id", onp.int64),
+        ("timestamp", onp.float64),
+        ("score", onp.float64),
+        ("confidence", onp.float64),
+        ("trigger", bool),
+        ("segment", onp.int64),
+    )
+
+    def __init__(self) -> None:
+        self._n = 0
+        self._data = {name: onp.zeros(256, dt) for name, dt in self._FIELDS}
+
+    def __len__(self) -> int:
+        return self._n
+
+    def append(self, **values: object) -> None:
+        if self._n == next(iter(self._data.values())).shape[0]:
+            for name in self._data:
+                old = self._data[name]
+                new = onp.zeros(old.shape[0] * 2, old.dtype)
+                new[: self._n] = old[: self._n]
+                self._data[name] = new
+        for name, value in values.items():
+            self._data[name][self._n] = value
+        self._n += 1
+
+    def __getitem__(self, name: str) -> onp.ndarray:
+        return self._data[name][: self._n]
+
+    def as_dict(self) -> Dict[str, onp.ndarray]:
+        return {name: self[name].copy() for name, _ in self._FIELDS}
+
+
+def compose_params(a: onp.ndarray, b: onp.ndarray) -> onp.ndarray:
+    """Sim3 parameters of ``a @ b`` (either may carry a leading batch axis)."""
+    return onp.asarray((Sim3(onp.asarray(a)) @ Sim3(onp.asarray(b))).wxyz_xyz_logs)
+
+
+@dataclasses.dataclass
+class MapResult:
+    """The mapper's output: graph, rooms, edges, per-frame log and timings."""
+
+    config: MapperConfig
+    graph: RoomPoseGraph
+    rooms: List[RoomRecord]
+    edges: List[EdgeRecord]
+    log: Dict[str, onp.ndarray]
+    timing: Timing
+    optimizer_log: List[Dict[str, float]]
+    object_feature_dim: int = 0
+
+    # --- rooms -------------------------------------------------------------------
+    def live_rooms(self) -> List[RoomRecord]:
+        return [r for r in self.rooms if r.live]
+
+    def failed_rooms(self) -> List[RoomRecord]:
+        return [r for r in self.rooms if r.status == RoomStatus.FAILED]
+
+    def room_pose(self, room: RoomRecord) -> onp.ndarray:
+        """``(8,)`` world-from-room Sim3 parameters of a live room."""
+        return onp.asarray(self.graph.poses.wxyz_xyz_logs)[room.node]
+
+    def live_edges(self) -> List[EdgeRecord]:
+        return [e for e in self.edges if e.live]
+
+    # --- derived world-frame data --------------------------------------------------
+    def keyframes(self) -> Tuple[onp.ndarray, onp.ndarray, onp.ndarray]:
+        """``(ids (K,), timestamps (K,), poses (K, 8))``: camera-to-world poses of every
+        batch frame of a live room, in stream order; a frame in two rooms (the overlap)
+        takes its pose from the earlier room."""
+        stamps = dict(zip(self.log["frame_id"].tolist(), self.log["timestamp"].tolist()))
+        best: Dict[int, Tuple[int, onp.ndarray]] = {}
+        for room in self.live_rooms():
+            world = compose_params(self.room_pose(room)[None], room.local_poses)
+            first = int(room.segment[0])
+            for fid, pose in zip(room.frame_ids.tolist(), world):
+                if fid not in best or first < best[fid][0]:
+                    best[fid] = (first, pose)
+        ids = onp.asarray(sorted(best), onp.int64)
+        poses = onp.asarray([best[i][1] for i in ids.tolist()]).reshape(-1, 8)
+        ts = onp.asarray([stamps.get(i, float(i)) for i in ids.tolist()], onp.float64)
+        return ids, ts, poses
+
+    def room_points_world(self, room: RoomRecord) -> onp.ndarray:
+        return _apply(self.room_pose(room), room.points)
+
+    def object_points_world(self, room: RoomRecord, k: int) -> onp.ndarray:
+        return _apply(self.room_pose(room), room.objects.object_points(k))
+
+    def object_pose_world(self, room: RoomRecord, k: int) -> onp.ndarray:
+        return compose_params(self.room_pose(room), room.objects.poses[k])
+
+    def merged_points_world(self) -> Tuple[onp.ndarray, onp.ndarray, onp.ndarray]:
+        """All live room clouds in the world frame: ``(points, colors, room_id)``."""
+        pts, cols, ids = [], [], []
+        for room in self.live_rooms():
+            pts.append(self.room_points_world(room))
+            cols.append(room.colors)
+            ids.append(onp.full(room.points.shape[0], room.id, onp.int64))
+        if not pts:
+            return onp.zeros((0, 3)), onp.zeros((0, 3)), onp.zeros((0,), onp.int64)
+        return onp.concatenate(pts), onp.concatenate(cols), onp.concatenate(ids)
+
+    def frame_rooms(self) -> onp.ndarray:
+        """``(T,)`` live room id of each logged frame (-1 where none: failed rooms).
+
+        A frame covered by two rooms goes to the earlier one; frames dropped by
+        subsampling take the room whose segment covers them."""
+        ids = self.log["frame_id"]
+        out = onp.full(ids.shape[0], -1, onp.int64)
+        final = {r.id: self._final_room(r) for r in self.rooms}
+        for room in sorted(self.rooms, key=lambda r: -r.segment[0]):
+            if room.merged_from:
+                continue  # merged rooms are reached through their constituents
+            target = final[room.id]
+            if target < 0:
+                continue
+            inside = (ids >= room.segment[0]) & (ids <= room.segment[1])
+            out[inside] = target
+        return out
+
+    def _final_room(self, room: RoomRecord) -> int:
+        seen = set()
+        while room.status == RoomStatus.MERGED and room.id not in seen:
+            seen.add(room.id)
+            room = self.rooms[room.merged_into]
+        return room.id if room.live else -1
+
+
+def _apply(params: onp.ndarray, points: onp.ndarray) -> onp.ndarray:
+    if points.shape[0] == 0:
+        return points.reshape(0, 3)
+    return onp.asarray(Sim3(onp.asarray(params, onp.float64)).apply(onp.asarray(points, onp.float64)))

@@ -1,0 +1,224 @@
+"""Pictures of a map (matplotlib, PNG) and an optional rerun 3D view.
+
+* :func:`plot_top_down`: room clouds coloured by room (x-y plane), the estimated
+  keyframe trajectory and, if given, the ground-truth one; the room graph's edges
+  between room centres (transition edges solid, loop-closure edges dashed); object
+  centroids with their labels.
+* :func:`plot_timeline`: the transition score per frame, the hysteresis confidence,
+  the triggers, the estimated room of each frame and, if given, the ground-truth room
+  ids.
+* :func:`log_rerun`: the same map as a rerun recording, when ``rerun-sdk`` is
+  installed (returns False otherwise).
+
+``align`` (Sim3 parameters ``(8,)``, e.g. the ATE alignment estimate -> ground
+truth) is applied to every estimated position so both trajectories share a frame.
+"""
+
+from __future__ import annotations
+
+from os import PathLike
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as onp
+
+from .graph import EdgeKind
+from .mapper.state import MapResult
+from .sim3 import Sim3
+
+__all__ = ["log_rerun", "plot_timeline", "plot_top_down"]
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _apply(align: Optional[onp.ndarray], pts: onp.ndarray) -> onp.ndarray:
+    if align is None or pts.shape[0] == 0:
+        return pts
+    return onp.asarray(Sim3(onp.asarray(align, onp.float64)).apply(onp.asarray(pts, onp.float64)))
+
+
+def _room_colors(n: int):
+    plt = _pyplot()
+    cmap = plt.get_cmap("tab10" if n <= 10 else "tab20")
+    return [cmap(k % cmap.N) for k in range(max(n, 1))]
+
+
+def plot_top_down(
+    result: MapResult,
+    path: str | PathLike,
+    gt_positions: Optional[onp.ndarray] = None,
+    align: Optional[onp.ndarray] = None,
+    title: str = "LEXI-SG map (top-down)",
+    max_points_per_room: int = 4000,
+) -> Path:
+    """Write the top-down map PNG; returns the path."""
+    plt = _pyplot()
+    rooms = result.live_rooms()
+    colors = _room_colors(len(rooms))
+    fig, ax = plt.subplots(figsize=(11, 8), dpi=110)
+    centres = {}
+    rng = onp.random.default_rng(0)
+    for c, room in zip(colors, rooms):
+        pts = _apply(align, result.room_points_world(room))
+        if pts.shape[0] > max_points_per_room:
+            pts = pts[rng.choice(pts.shape[0], max_points_per_room, replace=False)]
+        if pts.shape[0]:
+            ax.scatter(pts[:, 0], pts[:, 1], s=1.0, color=c, alpha=0.35, linewidths=0)
+            centres[room.id] = onp.median(pts, axis=0)
+            ax.annotate(f"R{room.id}", centres[room.id][:2], fontsize=9, weight="bold", color="k",
+                        ha="center", va="center",
+                        bbox=dict(boxstyle="round,pad=0.2", fc=c, alpha=0.8, lw=0))
+    drawn = set()
+    for e in result.live_edges():
+        if e.a not in centres or e.b not in centres:
+            continue
+        a, b = centres[e.a], centres[e.b]
+        loop = e.kind == EdgeKind.LOOP_CLOSURE
+        label = "loop-closure edge" if loop else "transition edge"
+        ax.plot([a[0], b[0]], [a[1], b[1]], ls="--" if loop else "-", lw=2.0 if not loop else 1.6,
+                color="crimson" if loop else "k", alpha=0.8, label=None if label in drawn else label)
+        drawn.add(label)
+    extent = [onp.concatenate([_apply(align, result.room_points_world(r)) for r in rooms])
+              if rooms else onp.zeros((0, 3))]
+    if gt_positions is not None and len(gt_positions):
+        gt = onp.asarray(gt_positions)
+        ax.plot(gt[:, 0], gt[:, 1], color="0.55", lw=2.5, alpha=0.6, label="ground-truth trajectory", zorder=3)
+        extent.append(gt)
+    kf_ids, _, poses = result.keyframes()
+    if poses.shape[0]:
+        est = _apply(align, poses[:, 4:7])
+        extent.append(est)
+        # Break the line where frames are missing (a failed room), rather than jump.
+        gap = onp.flatnonzero(onp.diff(kf_ids) > 2 * max(result.config.overlap, 5)) + 1
+        line = onp.insert(est, gap, onp.nan, axis=0)
+        ax.plot(line[:, 0], line[:, 1], color="tab:blue", lw=0.9, label="estimated keyframes", zorder=4)
+    first = True
+    for room in rooms:
+        for k in range(room.objects.count):
+            c = _apply(align, result.object_pose_world(room, k)[None, 4:7])[0]
+            ax.scatter([c[0]], [c[1]], marker="^", s=28, color="darkgreen", zorder=5,
+                       label="object centroid" if first else None)
+            ax.annotate(room.objects.labels[k], c[:2], fontsize=6, color="darkgreen",
+                        xytext=(3, 3), textcoords="offset points")
+            first = False
+    failed = result.failed_rooms()
+    if failed:
+        ax.text(0.01, 0.01, "failed rooms: " + ", ".join(f"R{r.id} ({r.reason[:40]})" for r in failed),
+                transform=ax.transAxes, fontsize=7, color="crimson", va="bottom")
+    allxy = onp.concatenate([e[:, :2] for e in extent if e.shape[0]]) if any(e.shape[0] for e in extent) else None
+    if allxy is not None:
+        lo, hi = onp.percentile(allxy, 0.5, axis=0), onp.percentile(allxy, 99.5, axis=0)
+        pad = 0.05 * float(onp.max(hi - lo)) + 0.2
+        ax.set_xlim(lo[0] - pad, hi[0] + pad)
+        ax.set_ylim(lo[1] - pad, hi[1] + pad)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, markerscale=2, borderaxespad=0.0)
+    ax.grid(alpha=0.3)
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
+def plot_timeline(
+    result: MapResult,
+    path: str | PathLike,
+    gt_room_ids: Optional[Sequence[int]] = None,
+    title: str = "Room segmentation timeline",
+) -> Path:
+    """Write the segmentation timeline PNG; returns the path."""
+    plt = _pyplot()
+    log = result.log
+    t = log["frame_id"]
+    n_rows = 3 if gt_room_ids is not None else 2
+    fig, axes = plt.subplots(n_rows, 1, figsize=(11, 2.2 * n_rows + 1), dpi=110, sharex=True,
+                             gridspec_kw=dict(height_ratios=[3] + [1] * (n_rows - 1)))
+    ax = axes[0]
+    ax.plot(t, log["score"], lw=0.8, color="tab:blue", label="transition score")
+    cfg = result.config
+    ax.axhline(cfg.threshold, color="tab:blue", ls=":", lw=0.8, label=f"threshold {cfg.threshold:g}")
+    ax.plot(t, log["confidence"] / max(cfg.persistence, 1), lw=1.0, color="tab:orange",
+            label=f"hysteresis confidence / {cfg.persistence}")
+    trig = t[log["trigger"]]
+    for k, x in enumerate(trig):
+        ax.axvline(x, color="crimson", lw=1.0, alpha=0.7, label="trigger (room closed)" if k == 0 else None)
+    ax.set_ylim(-0.05, 1.1)
+    ax.set_ylabel("score")
+    ax.legend(loc="upper right", fontsize=7, ncol=2)
+    ax.set_title(title)
+    rooms = result.frame_rooms()
+    live = sorted({int(r) for r in rooms if r >= 0})
+    colors = _room_colors(len(live))
+    cmap = {r: colors[k] for k, r in enumerate(live)}
+    ax = axes[1]
+    _band(ax, t, rooms, cmap)
+    ax.set_ylabel("estimated\nroom", fontsize=8)
+    if gt_room_ids is not None:
+        gt = onp.asarray(gt_room_ids)[: t.shape[0]]
+        uniq = sorted(set(gt.tolist()))
+        gcol = _room_colors(len(uniq))
+        _band(axes[2], t[: gt.shape[0]], gt, {r: gcol[k] for k, r in enumerate(uniq)}, prefix="GT ")
+        axes[2].set_ylabel("ground-truth\nroom", fontsize=8)
+    axes[-1].set_xlabel("frame")
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
+def _band(ax, t: onp.ndarray, ids: onp.ndarray, cmap: dict, prefix: str = "R") -> None:
+    """Coloured spans of constant id along ``t`` with the id written in each span."""
+    if t.shape[0] == 0:
+        return
+    change = onp.flatnonzero(onp.diff(ids) != 0) + 1
+    starts = onp.r_[0, change]
+    ends = onp.r_[change, ids.shape[0]]
+    for s, e in zip(starts, ends):
+        r = int(ids[s])
+        x0, x1 = float(t[s]) - 0.5, float(t[e - 1]) + 0.5
+        color = cmap.get(r, (0.85, 0.85, 0.85, 1.0)) if r >= 0 else (1.0, 1.0, 1.0, 1.0)
+        ax.axvspan(x0, x1, color=color, alpha=0.85 if r >= 0 else 0.0, lw=0)
+        if x1 - x0 > 0.03 * (float(t[-1]) - float(t[0]) + 1):
+            ax.text((x0 + x1) / 2, 0.5, f"{prefix}{r}" if r >= 0 else "failed", ha="center", va="center",
+                    fontsize=7)
+    ax.set_yticks([])
+
+
+def log_rerun(result: MapResult, application_id: str = "lexisg", save_path: Optional[str] = None) -> bool:
+    """Log rooms, objects, edges and the trajectory to rerun (``rerun-sdk``).
+
+    Returns False (and does nothing) when rerun is not installed. With ``save_path``
+    the recording is written to that ``.rrd`` file instead of spawning a viewer.
+    """
+    try:
+        import rerun as rr  # noqa: PLC0415
+    except ImportError:
+        return False
+    rr.init(application_id, spawn=save_path is None)
+    rooms = result.live_rooms()
+    for room in rooms:
+        pts = result.room_points_world(room)
+        rr.log(f"world/rooms/R{room.id}", rr.Points3D(pts, colors=onp.clip(room.colors * 255, 0, 255).astype(onp.uint8)))
+        for k in range(room.objects.count):
+            op = result.object_points_world(room, k)
+            rr.log(f"world/objects/R{room.id}_{k}", rr.Points3D(op, labels=room.objects.labels[k]))
+    _, _, poses = result.keyframes()
+    if poses.shape[0]:
+        rr.log("world/trajectory", rr.LineStrips3D([poses[:, 4:7]]))
+    if save_path is not None:
+        rr.save(save_path)
+    return True

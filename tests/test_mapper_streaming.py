@@ -1,0 +1,104 @@
+"""The streaming mapper on the symbolic fake world (no renderer): failures, structure.
+
+Fakes are in ``tests/test_mapper_fakes.py``: 8 x 8 images carrying their frame id,
+a cue encoder that marks frames near room exits as "doorway", a reconstructor that
+returns ground-truth relative poses.
+"""
+
+from __future__ import annotations
+
+import numpy as onp
+import pytest
+
+from lexisg_jax.errors import LexisgError
+from lexisg_jax.mapper.config import MapperConfig
+from lexisg_jax.mapper.state import RoomStatus
+from lexisg_jax.mapper.streaming import StreamingMapper
+from lexisg_jax.sim3 import Sim3
+
+from test_mapper_fakes import FailingReconstructor, FakeEncoder, FakeReconstructor, FakeWorld, run_fake
+
+
+def _gt_room_of(record, world):
+    return int(onp.bincount(world.room_ids[record.frame_ids]).argmax())
+
+
+def test_exact_reconstructor_gives_one_room_per_visit_and_exact_poses():
+    world = FakeWorld(visits=(0, 1, 2), frames_per_room=40)
+    result = run_fake(world)
+    live = result.live_rooms()
+    assert [_gt_room_of(r, world) for r in live] == [0, 1, 2]
+    ids, _, poses = result.keyframes()
+    # World poses of the keyframes equal the truth up to the gauge (anchor = frame 0's pose).
+    gt0 = Sim3(onp.asarray(world.poses[ids[0]]))
+    expect = onp.asarray((gt0.inverse() @ Sim3(onp.asarray(world.poses[ids]))).wxyz_xyz_logs)
+    onp.testing.assert_allclose(poses[:, 4:7], expect[:, 4:7], atol=1e-9)
+    # One transition edge between consecutive rooms; one object per room, in the room frame.
+    assert [(e.a, e.b) for e in result.live_edges()] == [(live[0].id, live[1].id), (live[1].id, live[2].id)]
+    assert all(r.objects.count == 1 for r in live)
+
+
+def test_one_room_raising_and_one_returning_nan_are_marked_failed_and_the_run_goes_on():
+    world = FakeWorld(visits=(0, 1, 2, 3), frames_per_room=40)
+    rec = FailingReconstructor(FakeReconstructor(world), raise_on=60, nan_on=100)
+    result = run_fake(world, reconstructor=rec)
+    failed = result.failed_rooms()
+    assert sorted(_gt_room_of(r, world) for r in failed) == [1, 2]
+    reasons = {_gt_room_of(r, world): r.reason for r in failed}
+    assert "RuntimeError" in reasons[1] and "out of memory" in reasons[1]
+    assert "non-finite" in reasons[2]
+    live = result.live_rooms()
+    assert sorted(_gt_room_of(r, world) for r in live) == [0, 3]
+    # The survivors are bridged (the graph stays connected) and everything is finite.
+    assert len(result.live_edges()) == 1
+    pts, _, _ = result.merged_points_world()
+    assert pts.shape[0] > 0 and onp.isfinite(pts).all()
+    ids, _, poses = result.keyframes()
+    assert onp.isfinite(poses).all()
+    only_failed = set(onp.concatenate([r.frame_ids for r in failed]).tolist()) - set(
+        onp.concatenate([r.frame_ids for r in live]).tolist())
+    assert len(only_failed) > 40
+    assert not set(ids.tolist()) & only_failed  # no keyframe from a failed room
+    frame_room = result.frame_rooms()
+    assert (frame_room[60] == -1) and (frame_room[100] == -1) and (frame_room[10] >= 0)
+
+
+def test_loop_closure_merges_a_revisited_room():
+    world = FakeWorld(visits=(0, 1, 2, 1, 0), frames_per_room=40)
+    result = run_fake(world)
+    merged = [r for r in result.rooms if r.merged_from]
+    assert merged, "no loop closure"
+    for m in merged:
+        parts = [result.rooms[k] for k in m.merged_from]
+        assert all(p.status == RoomStatus.MERGED and p.merged_into == m.id for p in parts)
+        assert len({_gt_room_of(p, world) for p in parts}) == 1  # only the same room is merged
+    off = run_fake(world, config=MapperConfig(min_room_length=10, persistence=3, loop_closure=False))
+    assert not any(r.merged_from for r in off.rooms)
+    assert len(off.live_rooms()) > len(result.live_rooms())
+
+
+def test_sliding_window_windows_have_the_configured_size_and_overlap():
+    world = FakeWorld(visits=(0, 1), frames_per_room=40)
+    cfg = MapperConfig(mode="sliding_window", window_size=20, overlap=3, loop_closure=False)
+    result = run_fake(world, config=cfg)
+    rooms = result.live_rooms()
+    assert len(rooms) >= 4
+    for a, b in zip(rooms, rooms[1:]):
+        assert a.frame_ids.size == 20
+        assert list(a.frame_ids[-3:]) == list(b.frame_ids[:3])
+
+
+def test_bad_inputs_raise_lexisg_errors_naming_the_field():
+    world = FakeWorld(visits=(0,), frames_per_room=5)
+    mapper = StreamingMapper(FakeReconstructor(world), FakeEncoder(world))
+    with pytest.raises(LexisgError, match="image"):
+        mapper.add_frame(onp.zeros((8, 8)), 0)
+    mapper.add_frame(world.image(0), 0)
+    with pytest.raises(LexisgError, match="frame_id"):
+        mapper.add_frame(world.image(1), 0)
+    with pytest.raises(LexisgError, match="cue_encoder"):
+        StreamingMapper(FakeReconstructor(world), None)
+    with pytest.raises(LexisgError, match="reconstructor"):
+        StreamingMapper(object(), FakeEncoder(world))
+    with pytest.raises(LexisgError, match="max_batch"):
+        MapperConfig(max_batch=1)
