@@ -57,7 +57,7 @@ def _time(fn, *args, repeats: int):
     return compile_s, times
 
 
-def hysteresis_case():
+def hysteresis_case(block=None, label=""):
     rng = onp.random.default_rng(0)
     frames, sets = 100_000, 64
     # A cue that comes and goes: rooms of ~200 frames with ~15-frame doorways, noise.
@@ -69,12 +69,12 @@ def hysteresis_case():
         min_room_length=rng.integers(10, 60, sets),
         decay=rng.choice([0.5, 1.0, 2.0], sets),
     )
-    fn = jax.jit(jax.vmap(lambda p: run_hysteresis(scores, p)[1]))
+    fn = jax.jit(jax.vmap(lambda p: run_hysteresis(scores, p, block=block)[1]))
 
     def check(out):
         assert out.shape == (sets, frames) and bool(out.any())
 
-    return "hysteresis: 100,000 frames x 64 parameter sets (one vmap)", fn, (params,), check
+    return "hysteresis: 100,000 frames x 64 parameter sets (one vmap)" + label, fn, (params,), check
 
 
 def _pair_inputs(m: int):
@@ -158,7 +158,8 @@ def main() -> None:
     print()
     print("| workload | compile (s) | warm median (ms) | warm min / max (ms) | <= 50 ms |")
     print("|---|---:|---:|---:|:---:|")
-    for case in (hysteresis_case, fusion_case, fuse_only_case, loop_closure_case):
+    plain = lambda: hysteresis_case(block=0, label=", plain scan for comparison")  # noqa: E731
+    for case in (hysteresis_case, plain, fusion_case, fuse_only_case, loop_closure_case):
         name, fn, inputs, check = case()
         compile_s, times = _time(fn, *inputs, repeats=args.repeats)
         check(fn(*inputs))
