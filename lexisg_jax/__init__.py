@@ -1,8 +1,86 @@
-"""lexisg_jax: a JAX-functional, differentiable back end for LEXI-SG."""
+"""lexisg_jax: a JAX-functional, differentiable back end for LEXI-SG.
+
+The public API, re-exported here. The Lie group, graph pytrees and errors load with the
+package; the optimiser, mapper, metrics and I/O load on first use (``lexisg_jax.optimize``
+imports :mod:`lexisg_jax.optim` then), so ``import lexisg_jax`` stays light.
+"""
+
+from importlib import import_module
+from typing import Any
 
 from .alignment import umeyama
 from .errors import LexisgError
-from .graph import EdgeKind, RoomEdges, RoomPoseGraph
+from .graph import (
+    EdgeKind,
+    RoomEdges,
+    RoomPoseGraph,
+    add_edge,
+    add_room,
+    capacity_bucket,
+    make_room_graph,
+    merge_rooms,
+    pad_graph,
+    remove_rooms,
+    stack_graphs,
+    unstack_graphs,
+)
 from .sim3 import Sim3
 
-__all__ = ["EdgeKind", "LexisgError", "RoomEdges", "RoomPoseGraph", "Sim3", "umeyama"]
+#: name -> submodule that defines it (imported on first access)
+_LAZY = {
+    "optimize": "optim",
+    "cost": "optim",
+    "OptimizerConfig": "optim",
+    "OptimizeInfo": "optim",
+    "SceneGraph": "scene_graph",
+    "StreamingMapper": "mapper",
+    "MapperConfig": "mapper",
+    "MapResult": "mapper",
+    "map_sequence": "mapper",
+    "map_sliding_window": "mapper",
+    "ate": "metrics",
+    "chamfer_distance": "metrics",
+    "hydra_room_metrics": "metrics",
+    "hovsg_room_metrics": "metrics",
+    "openlex3d_frequencies": "metrics",
+    "read_g2o": "io.g2o",
+    "write_g2o": "io.g2o",
+    "read_tum": "io.trajectory",
+    "write_tum": "io.trajectory",
+    "load_dataset": "io.dataset",
+    "save_map": "export",
+    "load_map": "export",
+}
+
+__all__ = sorted(
+    [
+        "EdgeKind",
+        "LexisgError",
+        "RoomEdges",
+        "RoomPoseGraph",
+        "Sim3",
+        "add_edge",
+        "add_room",
+        "capacity_bucket",
+        "make_room_graph",
+        "merge_rooms",
+        "pad_graph",
+        "remove_rooms",
+        "stack_graphs",
+        "umeyama",
+        "unstack_graphs",
+        *_LAZY,
+    ]
+)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        value = getattr(import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

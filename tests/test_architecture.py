@@ -74,3 +74,9 @@ def test_front_end_entry_points_match_the_model_registry():
     for name, (_, target) in FRONT_ENDS.items():
         assert found[name].value == target
     assert callable(load_front_end_entry("simulated").make_simulated_frontend)
+
+
+def test_public_api_names_resolve():
+    missing = [name for name in lexisg_jax.__all__ if not hasattr(lexisg_jax, name)]
+    assert not missing, missing
+    assert lexisg_jax.optimize is __import__("lexisg_jax.optim", fromlist=["optimize"]).optimize
