@@ -1,0 +1,11 @@
+"""Room pose-graph optimisation over Sim(3) / SE(3) (paper section III.G).
+
+``optimize(graph, config) -> (graph, info)`` is the entry point; see
+:mod:`lexisg_jax.optim.api`.
+"""
+
+from .api import cost, optimize
+from .config import OptimizeInfo, OptimizerConfig
+from .levenberg_marquardt import ManifoldLevenbergMarquardt
+
+__all__ = ["ManifoldLevenbergMarquardt", "OptimizeInfo", "OptimizerConfig", "cost", "optimize"]

@@ -1,0 +1,47 @@
+"""Host-side checks that a room graph can be optimised (before any jit work)."""
+
+from __future__ import annotations
+
+import numpy as onp
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from ..errors import LexisgError, field_error
+from ..graph import RoomPoseGraph
+from ..validation import validate_room_graph
+
+__all__ = ["check_optimizable"]
+
+
+def check_optimizable(graph: RoomPoseGraph) -> None:
+    """Raise :class:`LexisgError` unless ``graph`` (one, un-stacked) can be solved.
+
+    On top of :func:`lexisg_jax.validation.validate_room_graph` (shapes, finite
+    values, unit quaternions, live endpoints, non-singular information, live
+    anchor), requires at least one valid edge and a single connected component of
+    live nodes: the anchor fixes the gauge of its own component only, so any other
+    component would be unconstrained.
+    """
+    validate_room_graph(graph)
+    mask = onp.asarray(graph.node_mask)
+    valid = onp.asarray(graph.edges.valid)
+    live = onp.nonzero(mask)[0]
+    if live.size == 0:
+        raise field_error("node_mask", None, "graph has no live node")
+    if not valid.any():
+        raise field_error("edges.valid", None, "graph has no valid edge; nothing to optimise")
+    ei = onp.asarray(graph.edges.i)[valid]
+    ej = onp.asarray(graph.edges.j)[valid]
+    n = mask.shape[0]
+    adj = coo_matrix((onp.ones(ei.size), (ei, ej)), shape=(n, n))
+    ncomp, labels = connected_components(adj, directed=False)
+    anchor = int(graph.anchor)
+    off = mask & (labels != labels[anchor])
+    if off.any():
+        k = int(onp.argmax(off))
+        count = len(onp.unique(labels[mask]))
+        raise LexisgError(
+            f"node_mask[{k}]: node {k} is not connected to the anchor {anchor} "
+            f"(the graph has {count} connected components; the anchor fixes the gauge "
+            "of its own component only)"
+        )

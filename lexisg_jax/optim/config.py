@@ -1,0 +1,137 @@
+"""Settings and per-graph report of the room pose-graph optimiser."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax_dataclasses as jdc
+
+__all__ = ["OptimizerConfig", "OptimizeInfo", "block_size"]
+
+
+@dataclass(frozen=True)
+class OptimizerConfig:
+    """Levenberg-Marquardt settings (hashable: one compile per config and shape).
+
+    Attributes
+    ----------
+    max_iterations
+        Most LM steps (each one linear solve and one cost evaluation).
+    relative_tolerance, absolute_tolerance
+        Stop after an accepted step whose cost decrease is below
+        ``relative_tolerance * cost`` or below ``absolute_tolerance``
+        (GTSAM's criterion; GTSAM's defaults are 1e-5 and 1e-5).
+    gradient_tolerance
+        Also stop when the largest entry of the gradient is below this.
+    robust_loss
+        ``None``, ``"huber"`` or ``"cauchy"``, on the whitened residual norm.
+    robust_scale
+        Threshold ``k`` of the robust loss, in whitened units.
+    mode
+        ``"sim3"`` (7 dof per room, scale optimised) or ``"se3"`` (6 dof, scale
+        held at its initial value; residual's scale row ignored).
+    linear_solver
+        ``"auto"`` (dense Cholesky up to ``dense_max_dof`` unknowns, else CG),
+        ``"cholesky"`` or ``"cg"`` (preconditioned conjugate gradients, matrix-free
+        over the per-edge blocks; see ``cg_preconditioner``).
+    dense_max_dof
+        Largest ``N * dof`` (``N`` the node capacity) solved densely under ``"auto"``.
+        The default 4096 covers 512 Sim(3) rooms: on the 2-core development CPU dense
+        Cholesky beat block-Jacobi PCG at every room-graph size up to there (128
+        rooms: 51 ms against 113 ms; 512 rooms: 2.2 s, where PCG did not converge
+        in 100 LM steps).
+    cg_max_iterations, cg_tolerance, cg_forcing_max
+        Conjugate-gradient limits. Each LM step solves to the relative residual
+        ``clip(|g| / |g_0|, cg_tolerance, cg_forcing_max)`` (inexact Newton: loose
+        while far from the optimum, tight near it); the predicted decrease is then
+        evaluated on the model, so inexact steps are judged correctly.
+    cg_preconditioner
+        ``"chain"`` (exact block-tridiagonal solve of the consecutive-slot chain,
+        by scans; the walk of room graphs and the odometry of g2o files) or
+        ``"block_jacobi"`` (inverse diagonal blocks).
+    lambda_initial, lambda_factor, lambda_max, lambda_min
+        LM damping: ``(J^T W J + lambda D) delta = -J^T W r``; on an accepted
+        step ``lambda /= lambda_factor``, on a rejected one ``lambda *= lambda_factor``
+        (GTSAM: 1e-5, 10, 1e5); ``lambda_min`` is a lower bound (GTSAM: 0).
+    diagonal_damping
+        ``D = diag(J^T W J)`` if true, else ``D = I`` (GTSAM's default).
+    min_model_fidelity
+        Accept a step when actual / predicted decrease exceeds this (GTSAM 1e-3).
+    """
+
+    max_iterations: int = 100
+    relative_tolerance: float = 1e-5
+    absolute_tolerance: float = 1e-12
+    gradient_tolerance: float = 1e-10
+    robust_loss: str | None = None
+    robust_scale: float = 1.0
+    mode: str = "sim3"
+    linear_solver: str = "auto"
+    dense_max_dof: int = 4096
+    cg_max_iterations: int = 2000
+    cg_tolerance: float = 1e-10
+    cg_forcing_max: float = 1e-3
+    cg_preconditioner: str = "block_jacobi"
+    lambda_initial: float = 1e-5
+    lambda_factor: float = 10.0
+    lambda_max: float = 1e10
+    lambda_min: float = 0.0
+    diagonal_damping: bool = False
+    min_model_fidelity: float = 1e-3
+
+    def __post_init__(self) -> None:
+        from ..errors import LexisgError
+
+        if self.mode not in ("sim3", "se3"):
+            raise LexisgError(f"config.mode: expected 'sim3' or 'se3', got {self.mode!r}")
+        if self.linear_solver not in ("auto", "cholesky", "cg"):
+            raise LexisgError(
+                "config.linear_solver: expected 'auto', 'cholesky' or 'cg', got "
+                f"{self.linear_solver!r}"
+            )
+        if self.cg_preconditioner not in ("chain", "block_jacobi"):
+            raise LexisgError(
+                "config.cg_preconditioner: expected 'chain' or 'block_jacobi', got "
+                f"{self.cg_preconditioner!r}"
+            )
+        if self.robust_loss not in (None, "huber", "cauchy"):
+            raise LexisgError(
+                "config.robust_loss: expected None, 'huber' or 'cauchy', got "
+                f"{self.robust_loss!r}"
+            )
+        if not self.robust_scale > 0:
+            raise LexisgError("config.robust_scale: must be positive")
+        if self.max_iterations < 1:
+            raise LexisgError("config.max_iterations: must be at least 1")
+
+    def uses_dense(self, num_nodes: int) -> bool:
+        """Whether the linear solves are dense for a graph of ``num_nodes`` capacity."""
+        if self.linear_solver == "auto":
+            return num_nodes * block_size(self) <= self.dense_max_dof
+        return self.linear_solver == "cholesky"
+
+
+def block_size(config: OptimizerConfig) -> int:
+    """Degrees of freedom per room: 7 (Sim(3)) or 6 (SE(3))."""
+    return 7 if config.mode == "sim3" else 6
+
+
+@jdc.pytree_dataclass
+class OptimizeInfo:
+    """Per-graph outcome (a pytree; batched solves give one entry per graph)."""
+
+    converged: jax.Array
+    """``()`` bool: a tolerance was met (not stopped by the iteration limit or damping)."""
+    iterations: jax.Array
+    """``()`` int: LM steps taken (each one linear solve)."""
+    accepted_steps: jax.Array
+    """``()`` int: steps that lowered the cost."""
+    initial_cost: jax.Array
+    """``()`` cost at the initial poses."""
+    final_cost: jax.Array
+    """``()`` cost at the returned poses."""
+    max_gradient: jax.Array
+    """``()`` largest gradient entry at the returned poses."""
+    status: jax.Array
+    """``()`` int: 0 converged, 1 iteration limit, 2 damping limit, 3 non-finite."""
