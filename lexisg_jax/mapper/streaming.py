@@ -711,10 +711,12 @@ class StreamingMapper:
                 a, b, da, db = k, cand, None, all_depth
             else:  # cand -> k
                 a, b, da, db = cand, k, all_depth, None
-            p_ids = onp.concatenate([e.p_ids for e in group])[-cap:]
-            q_ids = onp.concatenate([e.q_ids for e in group])[-cap:]
-            t_pq = onp.concatenate([e.T_pq for e in group])[-cap:]
-            valid = onp.concatenate([e.pair_valid for e in group])[-cap:]
+            # copies, so the edge owns exactly its last `cap` pairs (a slice would keep
+            # the whole concatenation alive)
+            p_ids = onp.concatenate([e.p_ids for e in group])[-cap:].copy()
+            q_ids = onp.concatenate([e.q_ids for e in group])[-cap:].copy()
+            t_pq = onp.concatenate([e.T_pq for e in group])[-cap:].copy()
+            valid = onp.concatenate([e.pair_valid for e in group])[-cap:].copy()
             ratio = self._scale_ratio(a, b, da, db)
             fused = self._fuse(a, b, p_ids, q_ids, t_pq, valid, ratio)
             if fused is None:
@@ -737,7 +739,11 @@ class StreamingMapper:
         cand.node = int(node)
         self.rooms.append(cand)
         for e in affected:
+            # Superseded: keep the fused measurement and its provenance, drop the pair data
+            # (only live edges are ever re-estimated).
             e.live = False
+            e.p_ids, e.q_ids = e.p_ids[:0].copy(), e.q_ids[:0].copy()
+            e.T_pq, e.pair_valid = e.T_pq[:0].copy(), e.pair_valid[:0].copy()
         for rec in (old, new):
             rec.status = RoomStatus.MERGED
             rec.merged_into = cand.id
