@@ -42,7 +42,7 @@ from .config import OptimizeInfo, OptimizerConfig, block_size
 from .levenberg_marquardt import free_nodes, run_lm, sanitize
 from .linear_solvers import solve_cg
 from .normal_equations import dense_matrix, system_from_blocks
-from .residuals import edge_linearization, retract
+from .residuals import edge_linearization, retract, safe_edge_inputs
 
 __all__ = ["solve_differentiable"]
 
@@ -57,18 +57,6 @@ def _edge_gradient(di, dj, ti, tj, z, s, config: OptimizerConfig):
     return w * jnp.concatenate([ja.T @ e, jb.T @ e])
 
 
-def _edge_inputs(base: jax.Array, graph: RoomPoseGraph):
-    ed = graph.edges
-    valid = ed.valid
-    dt = base.dtype
-    ident = jnp.zeros((8,), dt).at[0].set(1.0)
-    ti = jnp.where(valid[:, None], base[ed.i], ident)
-    tj = jnp.where(valid[:, None], base[ed.j], ident)
-    z = jnp.where(valid[:, None], ed.measured.wxyz_xyz_logs, ident)
-    s = jnp.where(valid[:, None, None], ed.sqrt_info, jnp.eye(7, dtype=dt))
-    return ti, tj, z, s, valid
-
-
 def _base_poses(params_star: jax.Array, graph: RoomPoseGraph) -> jax.Array:
     free = free_nodes(graph)
     return jnp.where(free[:, None], jax.lax.stop_gradient(params_star), sanitize(graph))
@@ -77,7 +65,7 @@ def _base_poses(params_star: jax.Array, graph: RoomPoseGraph) -> jax.Array:
 def _directional_gradient(graph: RoomPoseGraph, params_star, lam, config):
     """``F(X*, theta) . lambda`` as a function of the graph's float leaves."""
     base = _base_poses(params_star, graph)
-    ti, tj, z, s, valid = _edge_inputs(base, graph)
+    ti, tj, z, s, valid = safe_edge_inputs(base, graph)
     nb = lam.shape[-1]
     zero = jnp.zeros((nb,), base.dtype)
     lij = jnp.concatenate([lam[graph.edges.i], lam[graph.edges.j]], axis=-1)
@@ -88,7 +76,7 @@ def _directional_gradient(graph: RoomPoseGraph, params_star, lam, config):
 def _hessian_system(graph: RoomPoseGraph, params_star, config):
     nb = block_size(config)
     base = _base_poses(params_star, graph)
-    ti, tj, z, s, valid = _edge_inputs(base, graph)
+    ti, tj, z, s, valid = safe_edge_inputs(base, graph)
 
     def one(ti, tj, z, s):
         f = lambda d: _edge_gradient(d[:nb], d[nb:], ti, tj, z, s, config)  # noqa: E731

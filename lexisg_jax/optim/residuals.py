@@ -65,7 +65,8 @@ class Linearization(NamedTuple):
     """``()`` total cost ``sum 0.5 rho(|e|^2)``."""
 
 
-def _safe_edge_inputs(params: jax.Array, graph: RoomPoseGraph):
+def safe_edge_inputs(params: jax.Array, graph: RoomPoseGraph):
+    """Per-edge ``(T_i, T_j, Z, S, valid)`` with identity / eye stand-ins on padded edges."""
     e = graph.edges
     valid = e.valid
     dt = params.dtype
@@ -135,7 +136,7 @@ def _whiten(s: jax.Array, r: jax.Array, nb: int) -> jax.Array:
 
 def edge_residuals(params: jax.Array, graph: RoomPoseGraph, nb: int = 7) -> jax.Array:
     """``(E, m)`` whitened residuals ``S Log(Z^-1 T_i^-1 T_j)``; zero on invalid edges."""
-    ti, tj, z, s, valid = _safe_edge_inputs(params, graph)
+    ti, tj, z, s, valid = safe_edge_inputs(params, graph)
     r = jax.vmap(lambda a, b, c: _relative(a, b, c)[1])(ti, tj, z)
     return jnp.where(valid[:, None], _whiten(s, r, nb), 0.0)
 
@@ -169,7 +170,7 @@ def linearize(
     params: jax.Array, graph: RoomPoseGraph, config: OptimizerConfig
 ) -> Linearization:
     """Residuals, Jacobian blocks, robust weights and cost at ``params`` ``(N, 8)``."""
-    ti, tj, z, s, valid = _safe_edge_inputs(params, graph)
+    ti, tj, z, s, valid = safe_edge_inputs(params, graph)
     e, ja, jb, rho, w = jax.vmap(lambda *x: edge_linearization(*x, config))(ti, tj, z, s)
     e = jnp.where(valid[:, None], e, 0.0)
     ja = jnp.where(valid[:, None, None], ja, 0.0)
