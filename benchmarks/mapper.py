@@ -12,20 +12,27 @@ Two measurements:
    optimisation after every room). Reported: mapper frames/s excluding front-end
    time, and the split (per-frame path, optimiser). The first pass compiles; the
    reported numbers are medians of ``--repeats`` warm passes.
-2. **Memory**: one ``--stream`` frame run (default 20,000), sampling the process RSS
-   (``/proc/self/status``) and the bytes the map itself holds (room records, edges,
-   per-frame log) every 1,000 frames. Loop closure merges revisits, so the map stays
-   a few rooms; RSS minus the map must stay flat.
+2. **Memory**: one ``--stream`` frame run (default 20,000), sampling every 1,000
+   frames the process RSS (``/proc/self/status``), what the map itself holds (deep
+   ``sys.getsizeof`` of the room and edge records, superseded ones included, the
+   per-frame and optimiser logs and the room graph), glibc's ``mallinfo2`` (bytes in
+   use, and free bytes malloc keeps), the live ``jax.Array`` count and the number of
+   XLA compilations so far. Loop closure merges revisits, so the map stays a few
+   rooms; RSS minus the map must stay flat. glibc's default of one malloc arena per
+   thread (up to 8 x cores) lets freed memory pile up in arenas (RSS grows while
+   bytes in use do not): compare with ``MALLOC_ARENA_MAX=2`` in the environment.
 
 Run from the repository root::
 
     .venv/bin/python benchmarks/mapper.py            # ~3-6 min on a shared 2-core box
     .venv/bin/python benchmarks/mapper.py --frames 1000 --stream 5000 --repeats 1
+    MALLOC_ARENA_MAX=2 .venv/bin/python benchmarks/mapper.py --frames 1000 --repeats 1 --stream 20000
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
 import os
 import statistics
 import sys
@@ -60,8 +67,36 @@ def _rss_mb() -> float:
     return float("nan")
 
 
+def _deep_bytes(obj: object, seen: set) -> int:
+    """``sys.getsizeof`` of ``obj`` and everything it holds (each object once)."""
+    if id(obj) in seen:
+        return 0
+    seen.add(id(obj))
+    size = sys.getsizeof(obj)  # a numpy array that owns its data includes the data
+    if isinstance(obj, onp.ndarray):
+        return size + (_deep_bytes(obj.base, seen) if obj.base is not None else 0)
+    if isinstance(obj, jax.Array):
+        return size + obj.nbytes
+    if isinstance(obj, dict):
+        return size + sum(_deep_bytes(k, seen) + _deep_bytes(v, seen) for k, v in obj.items())
+    if isinstance(obj, (list, tuple, set, frozenset)):
+        return size + sum(_deep_bytes(v, seen) for v in obj)
+    if hasattr(obj, "__dict__"):
+        size += _deep_bytes(vars(obj), seen)
+    elif hasattr(obj, "__dataclass_fields__"):  # slotted dataclasses (graph pytrees)
+        size += sum(_deep_bytes(getattr(obj, f), seen) for f in obj.__dataclass_fields__)
+    return size
+
+
 def _map_bytes(mapper: StreamingMapper) -> int:
-    """Bytes of every array the map holds (rooms, edges, log)."""
+    """Everything the map holds: room and edge records (superseded ones included: the
+    scene graph keeps their ids, poses and provenance), the per-frame log, the
+    optimiser log and the room graph, as Python objects with their arrays."""
+    return _deep_bytes([mapper.rooms, mapper.edges, mapper.log, mapper.optimizer_log, mapper.graph], set())
+
+
+def _map_array_bytes(mapper: StreamingMapper) -> int:
+    """Only the data bytes of the map's big arrays (the measure used before 07:00 UTC)."""
     total = 0
     for r in mapper.rooms:
         for a in (r.frame_ids, r.local_poses, r.points, r.colors, r.features, r.images):
@@ -73,6 +108,44 @@ def _map_bytes(mapper: StreamingMapper) -> int:
         total += sum(x.nbytes for x in (e.measured, e.sqrt_info, e.p_ids, e.q_ids, e.T_pq, e.pair_valid))
     total += sum(a.nbytes for a in mapper.log._data.values())
     return total
+
+
+class _MallInfo2(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_size_t) for n in (
+        "arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks", "keepcost")]
+
+
+def _libc():
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallinfo2.restype = _MallInfo2
+        return libc
+    except (OSError, AttributeError):  # not glibc >= 2.33
+        return None
+
+
+_LIBC = _libc()
+
+
+def _malloc_mb() -> tuple:
+    """glibc ``malloc`` bytes in use (``uordblks + hblkhd``) and free but kept
+    (``fordblks``), MB; NaN without glibc. Python's small objects (pymalloc arenas) and
+    XLA's own mmaps are outside both."""
+    if _LIBC is None:
+        return float("nan"), float("nan")
+    mi = _LIBC.mallinfo2()
+    return (mi.uordblks + mi.hblkhd) / 2**20, mi.fordblks / 2**20
+
+
+_COMPILES = [0]
+
+
+def _count_compiles(event: str, duration: float, **_: object) -> None:
+    if event == "/jax/core/compile/backend_compile_duration":  # one XLA executable built
+        _COMPILES[0] += 1
+
+
+jax.monitoring.register_event_duration_secs_listener(_count_compiles)
 
 
 def _world(frames: int) -> FakeWorld:
@@ -89,7 +162,9 @@ def _run(world: FakeWorld, frames: int, sample_every: int = 0):
     for i in range(frames):
         mapper.add_frame(world.image(i), i, float(world.timestamps[i]))
         if sample_every and (i + 1) % sample_every == 0:
-            samples.append((i + 1, _rss_mb(), _map_bytes(mapper) / 2**20, len(mapper.live_rooms()) if hasattr(mapper, "live_rooms") else sum(r.live for r in mapper.rooms)))
+            used, free = _malloc_mb()
+            samples.append((i + 1, _rss_mb(), _map_bytes(mapper) / 2**20, _map_array_bytes(mapper) / 2**20,
+                            used, free, sum(r.live for r in mapper.rooms), len(jax.live_arrays()), _COMPILES[0]))
     result = mapper.finish()
     return result, time.perf_counter() - t0, samples
 
@@ -120,15 +195,29 @@ def main() -> None:
 
     if args.stream <= 0:
         return
-    print(f"memory: {args.stream}-frame stream, RSS and map bytes every 1000 frames")
+    print(f"memory: {args.stream}-frame stream, sampled every 1000 frames; "
+          f"MALLOC_ARENA_MAX={os.environ.get('MALLOC_ARENA_MAX', 'unset (glibc default: 8 x cores)')}")
     res, wall, samples = _run(world, args.stream, sample_every=1000)
-    print("  frames  RSS_MB  map_MB  RSS-map_MB  live_rooms")
-    for n, rss, mb, live in samples:
-        print(f"  {n:6d}  {rss:6.1f}  {mb:6.2f}  {rss - mb:9.1f}  {live:5d}")
-    base = [rss - mb for _, rss, mb, _ in samples]
-    half = base[len(base) // 2 :]
-    print(f"  RSS-map: first {base[0]:.1f} MB, max {max(base):.1f} MB, growth over the second half "
-          f"{half[-1] - half[0]:+.1f} MB; mapper {res.timing.frames / res.timing.mapper:.0f} frames/s, wall {wall:.0f} s")
+    print("  map = deep size of the map's records (rooms, edges incl. superseded ones, logs, graph);")
+    print("  arrays = their big arrays' data only; malloc used / free-kept from glibc mallinfo2")
+    print("  jax_arrays = live jax.Array buffers; compiles = XLA compilations so far in the process")
+    print("  frames  RSS_MB  map_MB  arrays_MB  RSS-map_MB  malloc_used_MB  malloc_free_MB  live_rooms  jax_arrays  compiles")
+    for n, rss, mb, arr, used, free, live, nja, nc in samples:
+        print(f"  {n:6d}  {rss:6.1f}  {mb:6.2f}  {arr:9.2f}  {rss - mb:10.1f}  {used:14.1f}  {free:14.1f}  {live:10d}"
+              f"  {nja:10d}  {nc:8d}")
+    base = [s[1] - s[2] for s in samples]
+    half = samples[len(samples) // 2 :]
+    d_rss_map = (half[-1][1] - half[-1][2]) - (half[0][1] - half[0][2])
+    d_used_map = (half[-1][4] - half[-1][2]) - (half[0][4] - half[0][2])
+    d_free = half[-1][5] - half[0][5]
+    print(f"  RSS-map: first {base[0]:.1f} MB, max {max(base):.1f} MB; over the second half "
+          f"({half[0][0]}->{half[-1][0]}): RSS-map {d_rss_map:+.1f} MB, malloc_used-map {d_used_map:+.1f} MB, "
+          f"malloc_free {d_free:+.1f} MB, map {half[-1][2] - half[0][2]:+.1f} MB; "
+          f"mapper {res.timing.frames / res.timing.mapper:.0f} frames/s, wall {wall:.0f} s")
+    if _LIBC is not None:  # experiment: how much of RSS is free memory malloc keeps
+        rss0 = _rss_mb()
+        _LIBC.malloc_trim(0)
+        print(f"  after the run: RSS {rss0:.1f} MB, after malloc_trim(0) {_rss_mb():.1f} MB")
 
 
 if __name__ == "__main__":

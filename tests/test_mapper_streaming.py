@@ -102,3 +102,68 @@ def test_bad_inputs_raise_lexisg_errors_naming_the_field():
         StreamingMapper(object(), FakeEncoder(world))
     with pytest.raises(LexisgError, match="max_batch"):
         MapperConfig(max_batch=1)
+
+
+def _root_base(a):
+    while isinstance(a, onp.ndarray) and a.base is not None:
+        a = a.base
+    return a
+
+
+def _record_arrays(mapper):
+    for r in mapper.rooms:
+        arrays = [r.frame_ids, r.local_poses, r.points, r.colors, r.features, r.images,
+                  *r.boundary_depth.values(), r.objects.poses, r.objects.features, r.objects.points]
+        for a in arrays:
+            if a is not None:
+                yield f"room {r.id}", a
+    for e in mapper.edges:
+        for a in (e.measured, e.sqrt_info, e.p_ids, e.q_ids, e.T_pq, e.pair_valid):
+            yield f"edge {e.a}->{e.b}", a
+
+
+def test_after_warm_up_more_rooms_compile_nothing_and_pin_no_device_buffers():
+    """Bounded memory on a long stream: once every code path has run (rooms, edges,
+    merges, objects, graph solves), further rooms neither compile (each compile caches
+    an executable) nor keep ``jax.Array`` buffers alive through numpy views held in
+    the map's records (each pinned buffer is native memory outside the map's bytes)."""
+    import gc
+
+    import jax
+
+    from test_mapper_fakes import FakeSegmenter
+
+    lap = (0, 1, 2, 1)
+    world = FakeWorld(visits=lap * 4, frames_per_room=40)
+    rec = FakeReconstructor(world, scale_std=0.05, drift_deg_per_m=0.3, pair_rot_deg=0.5, pair_trans=0.01)
+    mapper = StreamingMapper(rec, FakeEncoder(world, 0.05), FakeSegmenter(world),
+                             MapperConfig(min_room_length=10, persistence=3))
+    images = world.images()
+    half = 2 * len(lap) * 40  # two laps: every path has run (merges from the first revisit on)
+    for i in range(half):
+        mapper.add_frame(images[i], i, float(world.timestamps[i]))
+    rooms0, merges0 = len(mapper.rooms), sum(1 for r in mapper.rooms if r.merged_from)
+    gc.collect()
+    arrays0 = len(jax.live_arrays())
+    compiles = []
+
+    def listen(event, duration, **_):
+        if event == "/jax/core/compile/backend_compile_duration":
+            compiles.append(event)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        for i in range(half, world.n):
+            mapper.add_frame(images[i], i, float(world.timestamps[i]))
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    new_rooms = len(mapper.rooms) - rooms0
+    new_merges = sum(1 for r in mapper.rooms if r.merged_from) - merges0
+    assert new_rooms >= 8 and new_merges >= 4, (new_rooms, new_merges)  # the second half did work
+    assert compiles == [], f"{len(compiles)} compilations after warm-up"
+    # Same phase of the lap (two laps later): device buffers alive must not have grown.
+    gc.collect()
+    assert len(jax.live_arrays()) <= arrays0, (arrays0, len(jax.live_arrays()))
+    for where, a in _record_arrays(mapper):
+        base = _root_base(a)
+        assert base is None or isinstance(base, onp.ndarray), f"{where}: array is a view of {type(base).__name__}"

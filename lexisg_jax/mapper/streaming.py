@@ -37,6 +37,11 @@ Memory: the open segment keeps at most ``buffer_factor * max_batch`` images (old
 middle frames are thinned by half when that is exceeded); finalised rooms keep their
 batch images and features (they are part of the map: merges need them). Everything
 else per frame is a few numbers in the :class:`~lexisg_jax.mapper.state.FrameLog`.
+Records hold numpy copies of model and kernel outputs (:func:`_host`), never views of
+``jax.Array`` buffers, so no device buffer outlives the call that produced it, and
+every array reaching a jitted function has a fixed (padded) shape, so once every path
+has run (rooms, edges, merges, objects) more rooms compile nothing
+(``tests/test_mapper_streaming.py``, ``benchmarks/mapper.py``).
 """
 
 from __future__ import annotations
@@ -173,6 +178,16 @@ def _as_uint8(image: Any, field: str) -> onp.ndarray:
     return onp.rint(img * 255.0).astype(onp.uint8)
 
 
+def _host(x: Any, dtype: Any = None) -> onp.ndarray:
+    """A numpy copy that owns its memory.
+
+    ``onp.asarray`` of a CPU ``jax.Array`` is a zero-copy view that keeps the whole
+    device buffer (and its runtime bookkeeping) alive for as long as the view lives;
+    records kept in the map must not pin buffers, or memory grows with every record.
+    """
+    return onp.array(x, dtype=dtype, copy=True)
+
+
 def _depth_ratio(d_a: onp.ndarray, d_b: onp.ndarray) -> Optional[float]:
     """Median of ``d_a / d_b`` over pixels valid in both, or None."""
     if d_a.shape != d_b.shape:
@@ -299,10 +314,10 @@ class StreamingMapper:
             img = _as_uint8(image, "image")
             feat = None
             if features is not None:
-                feat = onp.asarray(features, onp.float64).reshape(-1)
+                feat = _host(features, onp.float64).reshape(-1)
             elif self.cue_encoder is not None:
                 with self._front_end():
-                    feat = onp.asarray(self.cue_encoder.encode_images(img[None]), onp.float64).reshape(-1)
+                    feat = _host(self.cue_encoder.encode_images(img[None]), onp.float64).reshape(-1)
             self._last_id = fid
             return self._step(fid, img, feat, float(fid) if timestamp is None else float(timestamp))
 
@@ -444,9 +459,9 @@ class StreamingMapper:
 
     def _fill_record(self, record: RoomRecord, recon: RoomReconstruction) -> None:
         cfg = self.config
-        record.local_poses = onp.asarray(recon.poses.wxyz_xyz_logs, onp.float64)
-        pts = onp.asarray(recon.points, onp.float64)
-        cols = onp.asarray(recon.point_colors, onp.float64)
+        record.local_poses = _host(recon.poses.wxyz_xyz_logs, onp.float64)
+        pts = _host(recon.points, onp.float64)
+        cols = _host(recon.point_colors, onp.float64)
         if pts.shape[0] > cfg.max_room_points:
             stride = int(onp.ceil(pts.shape[0] / cfg.max_room_points))
             pts, cols = pts[::stride], cols[::stride]
@@ -608,8 +623,8 @@ class StreamingMapper:
                               inliers=0, note=f"weak edge ({note})")
         return EdgeRecord(
             a.id, b.id, kind,
-            onp.asarray(fused.measured.wxyz_xyz_logs, onp.float64),
-            onp.asarray(fused.sqrt_info, onp.float64),
+            _host(fused.measured.wxyz_xyz_logs, onp.float64),
+            _host(fused.sqrt_info, onp.float64),
             p_ids, q_ids, t_pq, valid,
             inliers=int(fused.inlier_count),
             note="bridge over a failed room" if bridge else "",
@@ -690,7 +705,7 @@ class StreamingMapper:
         self._fill_record(cand, recon)
         depth = onp.asarray(recon.depth)
         all_depth = {int(f): depth[k] for k, f in enumerate(ids)}
-        cand.boundary_depth = {f: d for f, d in all_depth.items()
+        cand.boundary_depth = {f: d.astype(onp.float32) for f, d in all_depth.items()
                                if f in old.boundary_depth or f in new.boundary_depth}
         # Re-estimate every edge of either room against the candidate (verification).
         affected = [e for e in self.edges if e.live and (e.a in (old.id, new.id) or e.b in (old.id, new.id))]
@@ -724,8 +739,8 @@ class StreamingMapper:
             src = ", ".join(f"{e.a}->{e.b}" for e in group)
             new_edges.append(EdgeRecord(
                 a.id, b.id, EdgeKind.LOOP_CLOSURE,
-                onp.asarray(fused.measured.wxyz_xyz_logs, onp.float64),
-                onp.asarray(fused.sqrt_info, onp.float64),
+                _host(fused.measured.wxyz_xyz_logs, onp.float64),
+                _host(fused.sqrt_info, onp.float64),
                 p_ids, q_ids, t_pq, valid, inliers=int(fused.inlier_count),
                 note=f"re-estimated from edge(s) {src} after merging rooms {old.id} and {new.id}",
             ))
