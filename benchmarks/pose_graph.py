@@ -21,19 +21,29 @@ float64 throughout.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
 from pathlib import Path
 
-import jax
+# One core for both solvers, single-threaded XLA: on a shared 2-core VM, XLA's
+# thread pool competing with other processes made warm timings swing 10-100x
+# (same graph, same call); pinned, repeated runs agree to ~10 %. GTSAM runs in this
+# same process, so it is pinned to the same core. LEXISG_BENCH_CPU picks the core.
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
+if hasattr(os, "sched_setaffinity"):
+    _cpus = sorted(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {int(os.environ.get("LEXISG_BENCH_CPU", _cpus[-1]))})
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
 import numpy as onp  # noqa: E402
 
 from lexisg_jax.graph import stack_graphs  # noqa: E402
-from lexisg_jax.optim import OptimizerConfig, optimize  # noqa: E402
+from lexisg_jax.optim import OptimizerConfig, optimize, sparse_plan  # noqa: E402
 from lexisg_jax.optim.checks import check_optimizable  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from gtsam_reference import gtsam_solve  # noqa: E402  (test-only helper, needs gtsam)
@@ -62,6 +72,10 @@ def _time_pair(graph, config, mode, repeats):
     check_optimizable(graph)
     t_validate = time.perf_counter() - t0
     t0 = time.perf_counter()
+    if config.wants_sparse(graph.node_mask.shape[-1]):
+        sparse_plan(graph, config)  # host-side ordering; cached for the timed calls
+    t_plan = time.perf_counter() - t0
+    t0 = time.perf_counter()
     solved, info = _block(optimize(graph, config, validate=False))
     t_first = time.perf_counter() - t0
     ours, theirs = [], []
@@ -85,6 +99,7 @@ def _time_pair(graph, config, mode, repeats):
         ours_min=min(ours),
         gtsam_min=min(theirs),
         validate=t_validate,
+        plan=t_plan,
     )
 
 
@@ -108,6 +123,10 @@ def _batch(num_graphs, rooms, config, repeats):
     for g in graphs:
         check_optimizable(g)
     t_validate = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    if config.wants_sparse(stacked.node_mask.shape[-1]):
+        sparse_plan(stacked, config)
+    t_plan = time.perf_counter() - t0
     t0 = time.perf_counter()
     _, info = _block(optimize(stacked, config, validate=False))
     t_first = time.perf_counter() - t0
@@ -136,6 +155,7 @@ def _batch(num_graphs, rooms, config, repeats):
         ours_min=min(ours),
         gtsam_min=min(theirs),
         validate=t_validate,
+        plan=t_plan,
     )
 
 
@@ -152,10 +172,11 @@ def main(argv=None) -> int:
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     )
     lines = [header]
-    import os
     import platform
 
     notes = [
+        f"pinned to CPU {sorted(os.sched_getaffinity(0))} (both solvers), XLA_FLAGS="
+        f"{os.environ.get('XLA_FLAGS', '')!r}",
         f"machine: {platform.processor() or platform.machine()}, nproc {os.cpu_count()}, "
         f"load average at start {os.getloadavg()[0]:.1f}; jax {jax.__version__}, "
         f"backend {jax.default_backend()}"
@@ -166,7 +187,8 @@ def main(argv=None) -> int:
         s = random_room_graph(n, seed=0)
         r = _time_pair(s.graph, sim3, "sim3", args.repeats if n <= 128 else 3)
         lines.append(_row(f"Sim(3) rooms {n}", n, s.num_edges, r))
-        notes.append(f"validate {n} rooms: {r['validate'] * 1e3:.2f} ms")
+        notes.append(f"validate {n} rooms: {r['validate'] * 1e3:.2f} ms; sparse plan "
+                     f"{r['plan'] * 1e3:.1f} ms")
         print(lines[-1], flush=True)
 
     b = _batch(256, 32, sim3, 3 if not args.quick else 2)
@@ -206,6 +228,7 @@ def main(argv=None) -> int:
         nodes = int(onp.asarray(graph.node_mask).sum())
         edges = int(onp.asarray(graph.edges.valid).sum())
         lines.append(_row(f"SE(3) {Path(rel_path).name}", nodes, edges, r))
+        notes.append(f"{Path(rel_path).name}: sparse plan {r['plan'] * 1e3:.1f} ms")
         print(lines[-1], flush=True)
 
     print()

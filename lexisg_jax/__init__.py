@@ -32,6 +32,7 @@ _LAZY = {
     "cost": "optim",
     "OptimizerConfig": "optim",
     "OptimizeInfo": "optim",
+    "sparse_plan": "optim",
     "SceneGraph": "scene_graph",
     "StreamingMapper": "mapper",
     "MapperConfig": "mapper",

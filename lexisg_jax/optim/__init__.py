@@ -4,8 +4,8 @@
 :mod:`lexisg_jax.optim.api`.
 """
 
-from .api import cost, optimize
+from .api import cost, optimize, sparse_plan
 from .config import OptimizeInfo, OptimizerConfig
 from .levenberg_marquardt import ManifoldLevenbergMarquardt
 
-__all__ = ["ManifoldLevenbergMarquardt", "OptimizeInfo", "OptimizerConfig", "cost", "optimize"]
+__all__ = ["ManifoldLevenbergMarquardt", "OptimizeInfo", "OptimizerConfig", "cost", "optimize", "sparse_plan"]

@@ -19,19 +19,26 @@ the implicit function theorem (:mod:`lexisg_jax.optim.implicit`).
 
 from __future__ import annotations
 
+import hashlib
+from collections import OrderedDict
 from functools import partial
 
 import jax
+import numpy as onp
 
 from ..graph import RoomPoseGraph
 from ..sim3 import Sim3
 from ..validation import is_traced
 from .checks import check_optimizable
-from .config import OptimizeInfo, OptimizerConfig
+from .config import OptimizeInfo, OptimizerConfig, block_size
 from .implicit import solve_differentiable
 from .residuals import graph_cost
+from .sparse_cholesky import SparsePlan, plan_sparse
 
-__all__ = ["optimize", "cost"]
+__all__ = ["optimize", "cost", "sparse_plan"]
+
+_PLAN_CACHE: "OrderedDict[bytes, SparsePlan]" = OrderedDict()
+_PLAN_CACHE_SIZE = 16
 
 
 def _is_batched(graph: RoomPoseGraph) -> bool:
@@ -39,13 +46,47 @@ def _is_batched(graph: RoomPoseGraph) -> bool:
 
 
 @partial(jax.jit, static_argnums=(0,))
-def _solve_one(config: OptimizerConfig, graph: RoomPoseGraph):
-    return solve_differentiable(config, graph)
+def _solve_one(config: OptimizerConfig, graph: RoomPoseGraph, plan):
+    return solve_differentiable(config, graph, plan)
 
 
 @partial(jax.jit, static_argnums=(0,))
-def _solve_batch(config: OptimizerConfig, graph: RoomPoseGraph):
-    return jax.vmap(lambda g: solve_differentiable(config, g))(graph)
+def _solve_batch(config: OptimizerConfig, graph: RoomPoseGraph, plan):
+    return jax.vmap(lambda g, p: solve_differentiable(config, g, p))(graph, plan)
+
+
+def _structure_key(graph: RoomPoseGraph, block: int) -> bytes:
+    h = hashlib.blake2b(digest_size=20)
+    h.update(bytes([block]))
+    for x in (graph.edges.i, graph.edges.j, graph.edges.valid, graph.node_mask, graph.anchor):
+        a = onp.asarray(x)
+        h.update(str((a.shape, a.dtype.str)).encode())
+        h.update(a.tobytes())
+    return h.digest()
+
+
+def sparse_plan(graph: RoomPoseGraph, config: OptimizerConfig | None = None) -> SparsePlan:
+    """The sparse-Cholesky plan of ``graph``'s structure (host side, cached).
+
+    :func:`optimize` makes it itself when it can see the graph's values; under a jax
+    transform (``jax.jit``/``jax.vmap``/``jax.grad`` of your own) it cannot, so make
+    the plan once outside and pass it: ``optimize(g, config, plan=sparse_plan(g0,
+    config))`` for any ``g`` with ``g0``'s edges, node mask and anchor (a stacked
+    graph gives a stacked plan, for ``vmap``). The structure is ordered by nested
+    dissection; see :mod:`lexisg_jax.optim.sparse_cholesky`.
+    """
+    config = OptimizerConfig() if config is None else config
+    nb = block_size(config)
+    key = _structure_key(graph, nb)
+    plan = _PLAN_CACHE.get(key)
+    if plan is None:
+        plan = plan_sparse(graph, nb)
+        _PLAN_CACHE[key] = plan
+        while len(_PLAN_CACHE) > _PLAN_CACHE_SIZE:
+            _PLAN_CACHE.popitem(last=False)
+    else:
+        _PLAN_CACHE.move_to_end(key)
+    return plan
 
 
 def _validate(graph: RoomPoseGraph) -> None:
@@ -63,6 +104,7 @@ def optimize(
     config: OptimizerConfig | None = None,
     *,
     validate: bool = True,
+    plan: SparsePlan | None = None,
 ) -> tuple[RoomPoseGraph, OptimizeInfo]:
     """Solve the room pose graph by Levenberg-Marquardt; return ``(graph, info)``.
 
@@ -79,6 +121,10 @@ def optimize(
         bad input. Skipped automatically when called under a jax transform (the
         values are tracers then); pass ``False`` to skip it for inputs already
         checked.
+    plan
+        A :func:`sparse_plan` of the graph's structure, to use sparse Cholesky under
+        a jax transform. Outside one, ``optimize`` plans (and caches) by itself when
+        ``config`` asks for sparse solves (``"auto"`` above ``dense_max_dof``).
 
     Returns
     -------
@@ -91,8 +137,18 @@ def optimize(
     config = OptimizerConfig() if config is None else config
     if validate:
         _validate(graph)
+    n = graph.node_mask.shape[-1]
+    if plan is None and config.wants_sparse(n) and not is_traced(graph):
+        plan = sparse_plan(graph, config)
+    if plan is not None and (plan.num_nodes != n or plan.block != block_size(config)):
+        from ..errors import LexisgError
+
+        raise LexisgError(
+            f"plan: made for {plan.num_nodes} node slots of {plan.block} dof, the graph has "
+            f"{n} slots of {block_size(config)} dof"
+        )
     solve = _solve_batch if _is_batched(graph) else _solve_one
-    params, info = solve(config, graph)
+    params, info = solve(config, graph, plan)
     solved = RoomPoseGraph(
         poses=Sim3(params), node_mask=graph.node_mask, anchor=graph.anchor, edges=graph.edges
     )

@@ -32,15 +32,20 @@ class OptimizerConfig:
         ``"sim3"`` (7 dof per room, scale optimised) or ``"se3"`` (6 dof, scale
         held at its initial value; residual's scale row ignored).
     linear_solver
-        ``"auto"`` (dense Cholesky up to ``dense_max_dof`` unknowns, else CG),
-        ``"cholesky"`` or ``"cg"`` (preconditioned conjugate gradients, matrix-free
-        over the per-edge blocks; see ``cg_preconditioner``).
+        ``"auto"`` (dense Cholesky up to ``dense_max_dof`` unknowns; beyond, sparse
+        supernodal Cholesky when the graph's structure is known on the host, i.e.
+        :func:`~lexisg_jax.optim.optimize` called outside a jax transform or given a
+        ``plan``; else CG), ``"cholesky"`` (dense), ``"sparse"`` (supernodal
+        Cholesky, :mod:`~lexisg_jax.optim.sparse_cholesky`; CG when no structure is
+        available) or ``"cg"`` (preconditioned conjugate gradients, matrix-free over
+        the per-edge blocks; see ``cg_preconditioner``).
     dense_max_dof
         Largest ``N * dof`` (``N`` the node capacity) solved densely under ``"auto"``.
-        The default 4096 covers 512 Sim(3) rooms: on the 2-core development CPU dense
-        Cholesky beat block-Jacobi PCG at every room-graph size up to there (128
-        rooms: 51 ms against 113 ms; 512 rooms: 2.2 s, where PCG did not converge
-        in 100 LM steps).
+        The default 512 (73 Sim(3) rooms) is where sparse Cholesky overtook dense on
+        the 2-core development CPU (32 rooms, 224 unknowns: dense 0.4 ms, sparse
+        0.6 ms per factorisation and solve; 128 rooms: dense 12-26 ms, sparse
+        1.3 ms), and keeps the streaming mapper's graphs (64 slots) dense, where
+        planning on the host per call would cost more than it saves.
     cg_max_iterations, cg_tolerance, cg_forcing_max
         Conjugate-gradient limits. Each LM step solves to the relative residual
         ``clip(|g| / |g_0|, cg_tolerance, cg_forcing_max)`` (inexact Newton: loose
@@ -68,7 +73,7 @@ class OptimizerConfig:
     robust_scale: float = 1.0
     mode: str = "sim3"
     linear_solver: str = "auto"
-    dense_max_dof: int = 4096
+    dense_max_dof: int = 512
     cg_max_iterations: int = 2000
     cg_tolerance: float = 1e-10
     cg_forcing_max: float = 1e-3
@@ -85,9 +90,9 @@ class OptimizerConfig:
 
         if self.mode not in ("sim3", "se3"):
             raise LexisgError(f"config.mode: expected 'sim3' or 'se3', got {self.mode!r}")
-        if self.linear_solver not in ("auto", "cholesky", "cg"):
+        if self.linear_solver not in ("auto", "cholesky", "sparse", "cg"):
             raise LexisgError(
-                "config.linear_solver: expected 'auto', 'cholesky' or 'cg', got "
+                "config.linear_solver: expected 'auto', 'cholesky', 'sparse' or 'cg', got "
                 f"{self.linear_solver!r}"
             )
         if self.cg_preconditioner not in ("chain", "block_jacobi"):
@@ -104,6 +109,13 @@ class OptimizerConfig:
             raise LexisgError("config.robust_scale: must be positive")
         if self.max_iterations < 1:
             raise LexisgError("config.max_iterations: must be at least 1")
+
+    def wants_sparse(self, num_nodes: int) -> bool:
+        """Whether a graph of ``num_nodes`` capacity is solved by sparse Cholesky
+        (when its structure is available on the host)."""
+        if self.linear_solver == "auto":
+            return num_nodes * block_size(self) > self.dense_max_dof
+        return self.linear_solver == "sparse"
 
     def uses_dense(self, num_nodes: int) -> bool:
         """Whether the linear solves are dense for a graph of ``num_nodes`` capacity."""

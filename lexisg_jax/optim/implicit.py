@@ -19,8 +19,8 @@ block ``d F_e(X exp(d)) / d d`` is one forward-mode Jacobian (``2b`` directions)
 it, vmapped over edges. This "moving-frame" derivative differs from the true
 Hessian by a term linear in the *total* gradient of each node, which is zero at the
 optimum, so the assembled (and per-edge symmetrised) ``H`` is exact there. ``H`` is
-block sparse, and solved densely for small graphs and by block-Jacobi PCG,
-matrix-free, for large ones, under the same rule as the forward solve. Fixed nodes
+block sparse, and solved like the forward steps: densely for small graphs, by sparse
+Cholesky on the forward pass's plan when there is one, else by block-Jacobi PCG. Fixed nodes
 (anchor, padding) pass their cotangent straight to the input poses.
 
 The gradients are those of the exact optimum; they are as accurate as the solve
@@ -40,7 +40,7 @@ from ..sim3 import Sim3
 from . import lean_sim3 as L
 from .config import OptimizeInfo, OptimizerConfig, block_size
 from .levenberg_marquardt import free_nodes, run_lm, sanitize
-from .linear_solvers import solve_cg
+from .linear_solvers import solve_cg, solve_sparse
 from .normal_equations import dense_matrix, system_from_blocks
 from .residuals import edge_linearization, retract, safe_edge_inputs
 
@@ -93,8 +93,10 @@ def _hessian_system(graph: RoomPoseGraph, params_star, config):
     )
 
 
-def _solve_hessian(system, rhs, config: OptimizerConfig):
+def _solve_hessian(system, rhs, config: OptimizerConfig, plan=None):
     damp = jnp.zeros_like(rhs)
+    if plan is not None:  # the Hessian at a minimum is positive definite
+        return solve_sparse(plan, system, damp, rhs)
     if config.uses_dense(rhs.shape[0]):
         h = dense_matrix(system, damp)
         return jnp.linalg.solve(h, rhs.reshape(-1)).reshape(rhs.shape)
@@ -114,19 +116,23 @@ def _zero_cotangent(x):
 
 @partial(jax.custom_vjp, nondiff_argnums=(0,))
 def solve_differentiable(
-    config: OptimizerConfig, graph: RoomPoseGraph
+    config: OptimizerConfig, graph: RoomPoseGraph, plan=None
 ) -> tuple[jax.Array, OptimizeInfo]:
-    """``run_lm`` with an implicit-function-theorem VJP; returns ``(params, info)``."""
-    return run_lm(graph, config)
+    """``run_lm`` with an implicit-function-theorem VJP; returns ``(params, info)``.
+
+    ``plan`` (a :class:`~lexisg_jax.optim.sparse_cholesky.SparsePlan` or ``None``)
+    selects sparse Cholesky for the forward steps and the backward solve.
+    """
+    return run_lm(graph, config, plan)
 
 
-def _fwd(config, graph):
-    params, info = run_lm(graph, config)
-    return (params, info), (params, graph)
+def _fwd(config, graph, plan):
+    params, info = run_lm(graph, config, plan)
+    return (params, info), (params, graph, plan)
 
 
 def _bwd(config, res, cts):
-    params_star, graph = res
+    params_star, graph, plan = res
     ct_params = cts[0]
     nb = block_size(config)
     free = free_nodes(graph)
@@ -139,7 +145,7 @@ def _bwd(config, res, cts):
     ct_delta = jnp.where(free[:, None], ct_delta, 0.0)
 
     system = _hessian_system(graph, params_star, config)
-    lam = _solve_hessian(system, ct_delta, config)
+    lam = _solve_hessian(system, ct_delta, config, plan)
     lam = jnp.where(free[:, None], lam, 0.0)
 
     def directional(poses, measured, sqrt_info):
@@ -176,7 +182,7 @@ def _bwd(config, res, cts):
             valid=_zero_cotangent(ed.valid),
         ),
     )
-    return (ct_graph,)
+    return ct_graph, jax.tree_util.tree_map(_zero_cotangent, plan)
 
 
 solve_differentiable.defvjp(_fwd, _bwd)

@@ -107,10 +107,13 @@ def _moments(s):
         series.append(acc)
     sr = jnp.where(small, 2.0 * _SERIES_RADIUS, s)
     e = jnp.exp(sr)
-    m = jnp.expm1(sr) / sr
+    # One reciprocal, then products only: XLA does not fuse a chain of divides
+    # (each one would be a kernel of its own).
+    inv = 1.0 / sr
+    m = jnp.expm1(sr) * inv
     rec = [m]
     for n in range(1, 9):
-        m = (e - n * m) / sr
+        m = (e - n * m) * inv
         rec.append(m)
     return [jnp.where(small, a, b) for a, b in zip(series, rec)]
 

@@ -6,7 +6,7 @@ whose iterate ``y`` is the ``(N, 8)`` pose parameters and whose ``args`` is the
 ``optimistix.least_squares(..., throw=False)``. Each step
 
 1. solves the damped block-sparse normal equations of the current linearisation
-   ``(J^T W J + lambda D) delta = -J^T W e`` (dense Cholesky or block-Jacobi PCG,
+   ``(J^T W J + lambda D) delta = -J^T W e`` (dense Cholesky, sparse supernodal Cholesky or block-Jacobi PCG,
    :mod:`linear_solvers`); the linearisation is always at a zero tangent
    increment of the current poses (re-centred every step, so large initial
    rotation errors are no problem);
@@ -32,7 +32,8 @@ from jax import numpy as jnp
 
 from ..graph import RoomPoseGraph
 from .config import OptimizeInfo, OptimizerConfig, block_size
-from .linear_solvers import solve_cg, solve_dense
+from .linear_solvers import solve_cg, solve_dense, solve_sparse
+from .sparse_cholesky import SparsePlan
 from .normal_equations import BlockSystem, build_system, damping_diagonal, matvec
 from .residuals import edge_residuals, linearize, retract
 
@@ -56,7 +57,6 @@ class LMState(NamedTuple):
     cost: jax.Array
     system: BlockSystem
     lam: jax.Array
-    first: jax.Array
     done: jax.Array
     status: jax.Array
     steps: jax.Array
@@ -74,7 +74,9 @@ def _system(y, graph: RoomPoseGraph, cfg: OptimizerConfig):
     return lin.cost, sys
 
 
-def _solve(system: BlockSystem, damp, rhs, cfg: OptimizerConfig, tol):
+def _solve(system: BlockSystem, damp, rhs, cfg: OptimizerConfig, tol, plan=None):
+    if plan is not None:
+        return solve_sparse(plan, system, damp, rhs)
     if cfg.uses_dense(rhs.shape[0]):
         return solve_dense(system, damp, rhs)
     delta, _ = solve_cg(system, damp, rhs, tol, cfg.cg_max_iterations, cfg.cg_preconditioner)
@@ -84,9 +86,9 @@ def _solve(system: BlockSystem, damp, rhs, cfg: OptimizerConfig, tol):
 class ManifoldLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
     """Block-sparse LM over room poses; see the module docstring.
 
-    The state starts without a linearisation: the first ``step`` only linearises at
-    the initial poses (and counts as no iteration), so the compiled program holds a
-    single copy of the linearisation code.
+    ``init`` linearises at the initial poses (cost, gradient, normal-equation
+    blocks); every ``step`` is one linear solve and one linearisation at the
+    candidate poses, so the compiled loop body holds no branch.
     """
 
     config: OptimizerConfig = eqx.field(static=True)
@@ -95,35 +97,32 @@ class ManifoldLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
     norm: Callable = eqx.field(static=True, default=optx.max_norm)
 
     def init(self, fn, y, args, options, f_struct, aux_struct, tags) -> LMState:
-        graph: RoomPoseGraph = args
+        graph, _ = args
         cfg = self.config
-        nb = block_size(cfg)
-        n, e = y.shape[0], graph.edges.valid.shape[0]
         dt = y.dtype
-        zb = jnp.zeros((e, nb, nb), dt)
-        system = BlockSystem(
-            i=graph.edges.i, j=graph.edges.j, hii=zb, hjj=zb, hij=zb,
-            diag=jnp.zeros((n, nb, nb), dt), grad=jnp.zeros((n, nb), dt),
-            free=free_nodes(graph),
+        cost, system = _system(y, graph, cfg)
+        mg = jnp.max(jnp.abs(system.grad))
+        nonfinite = ~(jnp.isfinite(cost) & jnp.isfinite(mg))
+        conv = mg <= cfg.gradient_tolerance
+        status = jnp.where(
+            nonfinite, STATUS_NONFINITE, jnp.where(conv, STATUS_CONVERGED, STATUS_MAX_ITERATIONS)
         )
         return LMState(
-            cost=jnp.asarray(jnp.inf, dt),
+            cost=cost,
             system=system,
             lam=jnp.asarray(cfg.lambda_initial, dt),
-            first=jnp.asarray(True),
-            done=jnp.asarray(False),
-            status=jnp.asarray(STATUS_MAX_ITERATIONS, jnp.int32),
+            done=nonfinite | conv,
+            status=status.astype(jnp.int32),
             steps=jnp.asarray(0, jnp.int32),
             accepted=jnp.asarray(0, jnp.int32),
-            initial_cost=jnp.asarray(jnp.inf, dt),
-            max_grad=jnp.asarray(jnp.inf, dt),
-            initial_max_grad=jnp.asarray(jnp.inf, dt),
+            initial_cost=cost,
+            max_grad=mg,
+            initial_max_grad=mg,
         )
 
     def step(self, fn, y, args, options, state: LMState, tags):
-        graph: RoomPoseGraph = args
+        graph, plan = args
         cfg = self.config
-        first = state.first
         system = state.system
         free = system.free
         damp = state.lam * damping_diagonal(system, cfg.diagonal_damping)
@@ -133,66 +132,68 @@ class ManifoldLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         tol = jnp.clip(
             state.max_grad / state.initial_max_grad, cfg.cg_tolerance, cfg.cg_forcing_max
         )
-        delta = jax.lax.cond(
-            first, lambda: jnp.zeros_like(rhs), lambda: _solve(system, damp, rhs, cfg, tol)
-        )
+        delta = _solve(system, damp, rhs, cfg, tol, plan)
         delta = jnp.where(free[:, None], delta, 0.0)
         finite_delta = jnp.all(jnp.isfinite(delta))
         delta = jnp.where(finite_delta, delta, 0.0)
         # Decrease predicted by the undamped model: -g.d - d^T H d / 2 (as GTSAM).
-        if cfg.uses_dense(rhs.shape[0]):  # exact solve: (H + D) d = -g
-            pred = 0.5 * (jnp.vdot(rhs, delta) + jnp.vdot(delta, damp * delta))
+        if plan is not None or cfg.uses_dense(rhs.shape[0]):  # exact: (H + D) d = -g
+            pred = 0.5 * jnp.sum(delta * (rhs + damp * delta))
         else:  # inexact solve: evaluate the model
             hd = matvec(system, jnp.zeros_like(damp), delta)
             pred = jnp.vdot(rhs, delta) - 0.5 * jnp.vdot(delta, hd)
-        y_new = jnp.where(free[:, None] & ~first, retract(y, delta), y)
+        y_new = jnp.where(free[:, None], retract(y, delta), y)
         cost_new, system_new = _system(y_new, graph, cfg)
         actual = state.cost - cost_new
         ok = jnp.isfinite(cost_new) & finite_delta & (pred > 0)
         fidelity = actual / jnp.where(pred > 0, pred, 1.0)
+        mg_new = jnp.max(jnp.abs(system_new.grad))
         # At the optimum the model predicts no decrease above rounding: take that
-        # last (Newton) step when it does not raise the cost, and stop.
+        # last (Newton) step and stop. The cost cannot judge it there (its change is
+        # rounding noise, either sign), so the step is taken when the cost does not
+        # rise beyond rounding or when it lowers the largest gradient entry.
         floor = 64.0 * jnp.finfo(y.dtype).eps * jnp.abs(state.cost)
-        at_floor = finite_delta & (pred <= jnp.maximum(floor, cfg.absolute_tolerance)) & ~first
+        at_floor = finite_delta & (pred <= jnp.maximum(floor, cfg.absolute_tolerance))
         accept = ok & (fidelity > cfg.min_model_fidelity)
-        accept = accept | (at_floor & jnp.isfinite(cost_new) & (actual >= -floor)) | first
+        floor_ok = jnp.isfinite(cost_new) & ((actual >= -floor) | (mg_new < state.max_grad))
+        accept = accept | (at_floor & floor_ok)
 
         pick = lambda n, o: jnp.where(accept, n, o)  # noqa: E731
         y_out = pick(y_new, y)
-        system_out = jax.tree_util.tree_map(pick, system_new, system)
+        system_out = system._replace(
+            hii=pick(system_new.hii, system.hii),
+            hjj=pick(system_new.hjj, system.hjj),
+            hij=pick(system_new.hij, system.hij),
+            diag=pick(system_new.diag, system.diag),
+            grad=pick(system_new.grad, system.grad),
+        )
         cost_out = pick(cost_new, state.cost)
         lam = jnp.where(accept, state.lam / cfg.lambda_factor, state.lam * cfg.lambda_factor)
-        lam = jnp.where(first, state.lam, jnp.maximum(lam, cfg.lambda_min))
-        mg = jnp.max(jnp.abs(system_out.grad))
+        lam = jnp.maximum(lam, cfg.lambda_min)
+        mg = pick(mg_new, state.max_grad)
         small = (actual <= cfg.relative_tolerance * state.cost) | (
             actual <= cfg.absolute_tolerance
         )
-        conv = (accept & small & ~first) | (mg <= cfg.gradient_tolerance) | at_floor
-        nonfinite = first & ~(jnp.isfinite(cost_new) & jnp.isfinite(mg))
+        conv = (accept & small) | (mg <= cfg.gradient_tolerance) | at_floor
         damped_out = lam > cfg.lambda_max
-        steps = state.steps + (~first).astype(jnp.int32)
-        done = conv | damped_out | (steps >= cfg.max_iterations) | nonfinite
+        steps = state.steps + 1
+        done = conv | damped_out | (steps >= cfg.max_iterations)
         status = jnp.where(
-            nonfinite,
-            STATUS_NONFINITE,
-            jnp.where(
-                conv,
-                STATUS_CONVERGED,
-                jnp.where(damped_out, STATUS_DAMPING_LIMIT, STATUS_MAX_ITERATIONS),
-            ),
+            conv,
+            STATUS_CONVERGED,
+            jnp.where(damped_out, STATUS_DAMPING_LIMIT, STATUS_MAX_ITERATIONS),
         )
         new_state = LMState(
             cost=cost_out,
             system=system_out,
             lam=lam,
-            first=jnp.asarray(False),
             done=done,
             status=status.astype(jnp.int32),
             steps=steps,
-            accepted=state.accepted + (accept & ~first).astype(jnp.int32),
-            initial_cost=jnp.where(first, cost_new, state.initial_cost),
+            accepted=state.accepted + accept.astype(jnp.int32),
+            initial_cost=state.initial_cost,
             max_grad=mg,
-            initial_max_grad=jnp.where(first, mg, state.initial_max_grad),
+            initial_max_grad=state.initial_max_grad,
         )
         return y_out, new_state, None
 
@@ -210,8 +211,14 @@ def sanitize(graph: RoomPoseGraph) -> jax.Array:
     return jnp.where(graph.node_mask[:, None], p, ident)
 
 
-def run_lm(graph: RoomPoseGraph, config: OptimizerConfig) -> tuple[jax.Array, OptimizeInfo]:
+def run_lm(
+    graph: RoomPoseGraph, config: OptimizerConfig, plan: SparsePlan | None = None
+) -> tuple[jax.Array, OptimizeInfo]:
     """Run the solver through ``optimistix.least_squares`` (traceable, never raises).
+
+    With a :class:`~lexisg_jax.optim.sparse_cholesky.SparsePlan` of the graph's
+    structure, every step is solved by sparse supernodal Cholesky; without one, by
+    dense Cholesky or CG as ``config`` says.
 
     Returns the solved ``(N, 8)`` parameters (padded rows as given) and the info.
     """
@@ -221,11 +228,11 @@ def run_lm(graph: RoomPoseGraph, config: OptimizerConfig) -> tuple[jax.Array, Op
     y0 = sanitize(graph)
     nb = 6 if config.mode == "se3" else 7
     sol = optx.least_squares(
-        lambda y, g: edge_residuals(y, g, nb),
+        lambda y, a: edge_residuals(y, a[0], nb),
         solver,
         y0,
-        args=graph,
-        max_steps=config.max_iterations + 2,
+        args=(graph, plan),
+        max_steps=config.max_iterations + 1,
         throw=False,
         adjoint=optx.RecursiveCheckpointAdjoint(),
     )

@@ -1,6 +1,7 @@
-"""Linear solvers for the damped normal equations: dense Cholesky and block-Jacobi PCG.
+"""Linear solvers for the damped normal equations: dense Cholesky, sparse supernodal
+Cholesky (:mod:`sparse_cholesky`) and block-Jacobi PCG.
 
-Both take a :class:`~lexisg_jax.optim.normal_equations.BlockSystem`, never raise,
+All take a :class:`~lexisg_jax.optim.normal_equations.BlockSystem`, never raise,
 and return non-finite values on failure (an indefinite matrix), which the LM
 step then rejects.
 """
@@ -12,9 +13,10 @@ from typing import Callable
 import jax
 from jax import numpy as jnp
 
+from . import sparse_cholesky
 from .normal_equations import BlockSystem, dense_matrix, diagonal_blocks, matvec
 
-__all__ = ["solve_dense", "solve_cg", "pcg"]
+__all__ = ["solve_dense", "solve_sparse", "solve_cg", "pcg"]
 
 
 def solve_dense(system: BlockSystem, damp: jax.Array, rhs: jax.Array) -> jax.Array:
@@ -23,6 +25,18 @@ def solve_dense(system: BlockSystem, damp: jax.Array, rhs: jax.Array) -> jax.Arr
     c = jnp.linalg.cholesky(h)
     x = jax.scipy.linalg.cho_solve((c, True), rhs.reshape(-1))
     return x.reshape(rhs.shape)
+
+
+def solve_sparse(plan, system: BlockSystem, damp: jax.Array, rhs: jax.Array) -> jax.Array:
+    """Solve ``(H + diag(damp)) x = rhs`` by supernodal Cholesky on ``plan``'s structure.
+
+    Fixed nodes (not in the plan) get ``x = 0``, as in the dense solve.
+    """
+    nb = rhs.shape[-1]
+    eye = jnp.eye(nb, dtype=rhs.dtype)
+    diag = system.diag + damp[:, :, None] * eye
+    fac = sparse_cholesky.factor(plan, diag, system.hij)
+    return sparse_cholesky.solve(plan, fac, rhs)
 
 
 def pcg(

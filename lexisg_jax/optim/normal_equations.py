@@ -44,15 +44,31 @@ class BlockSystem(NamedTuple):
     """``(N,)`` bool."""
 
 
+def _node_sum(blocks: jax.Array, ids: jax.Array, free: jax.Array) -> jax.Array:
+    """Per-node sums of ``blocks`` ``(K, ...)`` over ``ids`` ``(K,)``; zero on fixed nodes.
+
+    One scatter (the fixed-node mask is applied to the updates, where it fuses).
+    """
+    n = free.shape[0]
+    f = free.astype(blocks.dtype)[ids].reshape(ids.shape + (1,) * (blocks.ndim - 1))
+    return jax.ops.segment_sum(blocks * f, ids, n)
+
+
 def system_from_blocks(i, j, hii, hjj, hij, gi, gj, free) -> BlockSystem:
     """Assemble per-edge Hessian blocks ``(E, b, b)`` and gradient blocks ``(E, b)``."""
-    n = free.shape[0]
-    diag = jax.ops.segment_sum(hii, i, n) + jax.ops.segment_sum(hjj, j, n)
-    grad = jax.ops.segment_sum(gi, i, n) + jax.ops.segment_sum(gj, j, n)
-    f = free.astype(hii.dtype)
-    diag = diag * f[:, None, None]
-    grad = grad * f[:, None]
+    ids = jnp.concatenate([i, j])
+    diag = _node_sum(jnp.concatenate([hii, hjj]), ids, free)
+    grad = _node_sum(jnp.concatenate([gi, gj]), ids, free)
     return BlockSystem(i=i, j=j, hii=hii, hjj=hjj, hij=hij, diag=diag, grad=grad, free=free)
+
+
+def _gram(x: jax.Array, y: jax.Array) -> jax.Array:
+    """``x^T y`` per edge for ``(E, m, p)``, ``(E, m, q)``, as ``m`` unrolled outer products.
+
+    A single elementwise loop kernel: for these tiny blocks it is faster than
+    XLA's batched dot (which loops over the edges calling a matrix product).
+    """
+    return sum(x[:, k, :, None] * y[:, k, None, :] for k in range(x.shape[1]))
 
 
 def build_system(i, j, a, b, e, w, free) -> BlockSystem:
@@ -63,13 +79,11 @@ def build_system(i, j, a, b, e, w, free) -> BlockSystem:
     """
     wa = a * w[:, None, None]
     wb = b * w[:, None, None]
-    hii = jnp.einsum("eki,ekj->eij", wa, a)
-    hjj = jnp.einsum("eki,ekj->eij", wb, b)
-    hij = jnp.einsum("eki,ekj->eij", wa, b)
-    ae = jnp.einsum("eki,ek->ei", a, e)
-    be = jnp.einsum("eki,ek->ei", b, e)
-    gi = ae * w[:, None]
-    gj = be * w[:, None]
+    hii = _gram(wa, a)
+    hjj = _gram(wb, b)
+    hij = _gram(wa, b)
+    gi = _gram(wa, e[:, :, None])[..., 0]
+    gj = _gram(wb, e[:, :, None])[..., 0]
     return system_from_blocks(i, j, hii, hjj, hij, gi, gj, free)
 
 
@@ -83,19 +97,37 @@ def damping_diagonal(system: BlockSystem, diagonal_damping: bool) -> jax.Array:
 
 
 def dense_matrix(system: BlockSystem, damp: jax.Array) -> jax.Array:
-    """``(N b, N b)`` matrix ``H + diag(damp)`` with identity on fixed nodes."""
+    """``(N b, N b)`` matrix ``H + diag(damp)`` with identity on fixed nodes.
+
+    One scatter-add of all ``b x b`` blocks (damped diagonal blocks, ``H_ij`` and
+    ``H_ji``) straight into the ``(N, b, N, b)`` layout, so no transpose follows.
+    """
     n, nb = system.grad.shape
-    fe = (system.free[system.i] & system.free[system.j]).astype(system.hij.dtype)
-    hij = system.hij * fe[:, None, None]
-    h = jnp.zeros((n, n, nb, nb), system.hij.dtype)
-    idx = jnp.arange(n)
-    h = h.at[idx, idx].set(system.diag)
-    h = h.at[system.i, system.j].add(hij)
-    h = h.at[system.j, system.i].add(jnp.swapaxes(hij, -1, -2))
-    h = jnp.transpose(h, (0, 2, 1, 3)).reshape(n * nb, n * nb)
-    fixed = (~system.free).astype(h.dtype)
-    extra = (damp + fixed[:, None]).reshape(-1)
-    return h + jnp.diag(extra)
+    dt = system.hij.dtype
+    fe = (system.free[system.i] & system.free[system.j]).astype(dt)[:, None, None]
+    hij = system.hij * fe
+    fixed = (~system.free).astype(dt)[:, None]
+    eye = jnp.eye(nb, dtype=dt)
+    dblk = system.diag + (damp + fixed)[:, :, None] * eye
+    blocks = jnp.concatenate([dblk, hij, jnp.swapaxes(hij, -1, -2)])
+    idx = jnp.arange(n, dtype=system.i.dtype)
+    rows = jnp.concatenate([idx, system.i, system.j])
+    cols = jnp.concatenate([idx, system.j, system.i])
+    dnums = jax.lax.ScatterDimensionNumbers(
+        update_window_dims=(1, 2),
+        inserted_window_dims=(0, 2),
+        scatter_dims_to_operand_dims=(0, 2),
+    )
+    h = jax.lax.scatter_add(
+        jnp.zeros((n, nb, n, nb), dt),
+        jnp.stack([rows, cols], axis=-1),
+        blocks,
+        dnums,
+        indices_are_sorted=False,
+        unique_indices=False,
+        mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS,
+    )
+    return h.reshape(n * nb, n * nb)
 
 
 def matvec(system: BlockSystem, damp: jax.Array, x: jax.Array) -> jax.Array:

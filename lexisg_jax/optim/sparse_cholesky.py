@@ -1,0 +1,538 @@
+"""Sparse direct solver for the block-sparse normal equations: supernodal Cholesky.
+
+The sparsity of ``H = J^T W J`` is the room graph itself (one ``b x b`` block per
+node and per edge), so it is known on the host before anything is traced. The
+solver is split accordingly:
+
+* :func:`plan_sparse` (host, numpy; once per graph *structure*) orders the free
+  nodes by nested dissection, computes the elimination tree and the filled column
+  structure at node-block granularity, groups columns into supernodes (fundamental
+  supernodes, plus chain amalgamation of small ones) and schedules them by height
+  in the supernodal tree. Every supernode ``s`` owns a dense panel ``[C_s; R_s] x C_s``
+  (its columns and the rows below them). The plan is a pytree of integer index maps
+  whose array shapes are padded to buckets, so graphs of similar size share one
+  compiled program, and plans of several graphs stack for ``jax.vmap``.
+* :func:`factor` / :func:`solve` (traced, jittable, vmappable) assemble the panels
+  by scatter-add, then factor level by level: the supernodes of a level are
+  processed in at most three batched steps (grouped by front size, to bound the
+  padding), each one batched dense Cholesky, triangular solve and update
+  ``U = L21 L21^T``, whose entries are scatter-added into the ancestors' panels
+  (right-looking). The triangular solves run over the same levels.
+
+Cost per factorisation is that of the fill of the nested-dissection order (for a
+walk with loop closures a few dense ``7 k x 7 k`` blocks per level), and the
+number of sequential steps is the height of the supernodal tree (``O(log N)``
+levels for chain-like graphs), not ``N``. Nothing raises inside jit: an indefinite
+matrix gives NaN, which the LM step rejects like the dense solver's.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import List, NamedTuple, Sequence, Tuple
+
+import jax
+import jax_dataclasses as jdc
+import numpy as onp
+from jax import numpy as jnp
+
+__all__ = ["SparsePlan", "Factor", "plan_sparse", "factor", "solve", "plan_stats"]
+
+_LEAF_SIZE = 4
+_MAX_CHAIN_MERGE = 12
+
+
+# --------------------------------------------------------------------------------------
+# Host side: ordering, symbolic factorisation, supernodes, index maps.
+# --------------------------------------------------------------------------------------
+
+
+def _bfs_levels(adj: List[set], start: int, allowed: set) -> List[List[int]]:
+    seen = {start}
+    levels = [[start]]
+    while True:
+        nxt = []
+        for u in levels[-1]:
+            for v in adj[u]:
+                if v in allowed and v not in seen:
+                    seen.add(v)
+                    nxt.append(v)
+        if not nxt:
+            return levels
+        levels.append(sorted(nxt))
+
+
+def _components(adj: List[set], nodes: Sequence[int]) -> List[List[int]]:
+    allowed = set(nodes)
+    out, seen = [], set()
+    for s in nodes:
+        if s in seen:
+            continue
+        comp, queue = [], deque([s])
+        seen.add(s)
+        while queue:
+            u = queue.popleft()
+            comp.append(u)
+            for v in adj[u]:
+                if v in allowed and v not in seen:
+                    seen.add(v)
+                    queue.append(v)
+        out.append(sorted(comp))
+    return out
+
+
+def _nested_dissection(adj: List[set], nodes: List[int]) -> List[int]:
+    """Elimination order: George's automatic nested dissection by BFS level sets."""
+    order: List[int] = []
+    stack = [(nodes, False)]
+    # Iterative post-order: a subgraph's two halves are emitted before its separator.
+    while stack:
+        part, is_sep = stack.pop()
+        if is_sep:
+            order.extend(part)
+            continue
+        if len(part) <= _LEAF_SIZE:
+            order.extend(part)
+            continue
+        comps = _components(adj, part)
+        if len(comps) > 1:
+            for c in reversed(comps):
+                stack.append((c, False))
+            continue
+        allowed = set(part)
+        # Pseudo-peripheral start: repeat BFS from the farthest node (twice).
+        start = part[0]
+        for _ in range(2):
+            levels = _bfs_levels(adj, start, allowed)
+            start = min(levels[-1], key=lambda u: len(adj[u] & allowed))
+        levels = _bfs_levels(adj, start, allowed)
+        if len(levels) < 3:
+            order.extend(part)  # (nearly) a clique: no useful separator
+            continue
+        total, acc, mid = len(part), 0, 1
+        for k, lev in enumerate(levels):
+            acc += len(lev)
+            if acc * 2 >= total:
+                mid = min(max(k, 1), len(levels) - 2)
+                break
+        below = set().union(*levels[mid + 1:])
+        # Keep in the separator only nodes with a neighbour beyond it.
+        sep = [u for u in levels[mid] if adj[u] & below]
+        moved = [u for u in levels[mid] if not adj[u] & below]
+        first = sorted(set().union(*levels[:mid]) | set(moved))
+        second = sorted(below)
+        stack.append((sep, True))
+        stack.append((second, False))
+        stack.append((first, False))
+    return order
+
+
+class _Supernode(NamedTuple):
+    cols: List[int]  # node ids, in elimination order
+    rows: List[int]  # node ids below the columns, in elimination order
+
+
+def _symbolic(adj: List[set], order: List[int]) -> Tuple[List[_Supernode], List[int]]:
+    """Supernodes (in a topological order of the supernodal tree) and their parents."""
+    n = len(order)
+    pos = {u: p for p, u in enumerate(order)}
+    struct: List[List[int]] = [None] * n  # type: ignore[list-item]
+    parent = [-1] * n
+    children: List[List[int]] = [[] for _ in range(n)]
+    for p, u in enumerate(order):
+        s = {pos[v] for v in adj[u] if v in pos and pos[v] > p}
+        for c in children[p]:
+            s.update(q for q in struct[c] if q != p)
+        struct[p] = sorted(s)
+        if struct[p]:
+            parent[p] = struct[p][0]
+            children[parent[p]].append(p)
+    # Fundamental supernodes.
+    groups: List[List[int]] = []
+    for p in range(n):
+        if (
+            groups
+            and parent[p - 1] == p
+            and len(children[p]) == 1
+            and struct[p - 1][1:] == struct[p]
+        ):
+            groups[-1].append(p)
+        else:
+            groups.append([p])
+    owner = onp.empty(n, int)
+    for g, cols in enumerate(groups):
+        owner[cols] = g
+    sparent = [int(owner[parent[cols[-1]]]) if parent[cols[-1]] >= 0 else -1 for cols in groups]
+    rows = [struct[cols[-1]] for cols in groups]
+    # Chain amalgamation: merge a supernode into its parent when it is the parent's
+    # only child and both are small (fewer, larger dense blocks; fewer levels).
+    kids: List[List[int]] = [[] for _ in groups]
+    for g, q in enumerate(sparent):
+        if q >= 0:
+            kids[q].append(g)
+    alive = [True] * len(groups)
+    for g in range(len(groups)):
+        q = sparent[g]
+        if q < 0 or len(kids[q]) != 1 or len(groups[g]) + len(groups[q]) > _MAX_CHAIN_MERGE:
+            continue
+        # Merge g into q: q's columns become g's then q's; rows stay q's (R_g lies in
+        # C_q + R_q). g's children become q's.
+        groups[q] = groups[g] + groups[q]
+        alive[g] = False
+        kids[q] = kids[g]
+        for h in kids[g]:
+            sparent[h] = q
+    keep = [g for g in range(len(groups)) if alive[g]]
+    remap = {g: k for k, g in enumerate(keep)}
+    supers = [
+        _Supernode(cols=[order[p] for p in groups[g]], rows=[order[p] for p in rows[g]])
+        for g in keep
+    ]
+    parents = [remap[sparent[g]] if sparent[g] >= 0 else -1 for g in keep]
+    return supers, parents
+
+
+def _bucket(x: int) -> int:
+    """Round up to 1, 2, 3, 4, 6, 8, 12, 16, 24, ... (padding <= 50 %)."""
+    if x <= 4:
+        return max(x, 1)
+    p = 1 << (int(x - 1).bit_length() - 1)
+    return p + p // 2 if x <= p + p // 2 else 2 * p
+
+
+# A batched step costs about this many flops of fixed overhead (XLA dispatch of its
+# ~8 kernels on the development CPU, ~0.05 ms); a level is split into several steps
+# only where that saves more padded flops than it adds overhead.
+_STEP_OVERHEAD_FLOPS = 2.5e5
+_MAX_STEPS_PER_LEVEL = 3
+
+
+def _front_flops(c, r, b: int):
+    c, r = c * b, r * b
+    return c**3 / 3.0 + r * c * c + r * r * c
+
+
+def _split_level(cols, rows, members, b: int):
+    """Group one level's supernodes into at most 3 padded batches of least cost.
+
+    Cost of a batch: ``bucket(count) * flops(bucket(max c), bucket(max r))`` plus a
+    fixed per-step overhead. Members are sorted by their own cost and split into
+    contiguous runs (exhaustive over 1, 2 or 3 runs).
+    """
+    cols = onp.asarray(cols)
+    rows = onp.asarray(rows)
+    m = cols.size
+    srt = onp.argsort(-_front_flops(cols, rows, b), kind="stable")
+    cs, rs = cols[srt], rows[srt]
+    def run_cost(a, z):
+        cm = _bucket(int(cs[a:z].max()))
+        rm = _bucket(int(rs[a:z].max())) if rs[a:z].max() > 0 else 0
+        return _bucket(z - a) * _front_flops(cm, rm, b) + _STEP_OVERHEAD_FLOPS, (cm, rm)
+
+    best = (run_cost(0, m)[0], [0, m])
+    if m > 1 and _MAX_STEPS_PER_LEVEL >= 2:
+        cuts = sorted(set(onp.unique(onp.linspace(1, m - 1, min(m - 1, 16)).astype(int))))
+        for x in cuts:
+            c2 = run_cost(0, x)[0] + run_cost(x, m)[0]
+            if c2 < best[0]:
+                best = (c2, [0, x, m])
+            if _MAX_STEPS_PER_LEVEL >= 3:
+                for y in cuts:
+                    if y <= x:
+                        continue
+                    c3 = run_cost(0, x)[0] + run_cost(x, y)[0] + run_cost(y, m)[0]
+                    if c3 < best[0]:
+                        best = (c3, [0, x, y, m])
+    bounds = best[1]
+    out = []
+    for a, z in zip(bounds[:-1], bounds[1:]):
+        out.append((run_cost(a, z)[1], [members[k] for k in srt[a:z]]))
+    return out
+
+
+@jdc.pytree_dataclass
+class SparsePlan:
+    """Index maps of a supernodal Cholesky of one graph structure (a pytree).
+
+    The numeric factorisation works on a store of ``store_blocks`` dense ``b x b``
+    blocks; supernode ``s`` owns ``(c_s + r_s) * c_s`` of them (its panel, row-major
+    in node blocks). Block ``store_blocks - 2`` stays zero (padded reads) and block
+    ``store_blocks - 1`` takes dropped writes; node index ``num_nodes`` is the
+    padding of vectors. Per level, ``levels``
+    holds ``(gather11, gather21, update, cols, rows, pad)`` of shapes ``(B, C, C)``,
+    ``(B, R, C)``, ``(B, R, R)``, ``(B, C)``, ``(B, R)``, ``(B, C)`` in node blocks:
+    ``B`` supernodes of at most ``C`` column and ``R`` row nodes, padded. Steps of
+    one tree level are independent; a level's steps precede the next level's.
+    """
+
+    diag_index: jax.Array
+    """``(N,)`` store block of each node's diagonal block."""
+    edge_index: jax.Array
+    """``(E,)`` store block of block ``(i, j)`` of each edge (or "nothing")."""
+    edge_index_t: jax.Array
+    """``(E,)`` store block of block ``(j, i)`` (the transpose), or "nothing"."""
+    levels: Tuple[Tuple[jax.Array, ...], ...]
+    store_blocks: jdc.Static[int]
+    num_nodes: jdc.Static[int]
+    block: jdc.Static[int]
+
+
+def _padded_step(bsz: int, cmax: int, rmax: int, read: int, write: int, n: int):
+    """Index maps of an all-padding batched step (filled in by the caller)."""
+    return (
+        onp.full((bsz, cmax, cmax), read),
+        onp.full((bsz, rmax, cmax), read),
+        onp.full((bsz, rmax, rmax), write),
+        onp.full((bsz, cmax), n),
+        onp.full((bsz, rmax), n),
+        onp.ones((bsz, cmax), bool),
+    )
+
+
+def _plan_arrays(i, j, valid, free, block: int):
+    n = free.shape[0]
+    e = i.shape[0]
+    fr = onp.flatnonzero(free)
+    adj: List[set] = [set() for _ in range(n)]
+    use = valid & free[i] & free[j] & (i != j)
+    for a, c in zip(i[use].tolist(), j[use].tolist()):
+        adj[a].add(c)
+        adj[c].add(a)
+    order = _nested_dissection(adj, [int(u) for u in fr])
+    supers, parents = _symbolic(adj, order)
+
+    offsets, size = [], 0
+    owner = onp.full(n, -1)
+    colpos = onp.zeros(n, int)
+    for s, sn in enumerate(supers):
+        offsets.append(size)
+        size += (len(sn.cols) + len(sn.rows)) * len(sn.cols)
+        owner[sn.cols] = s
+        colpos[sn.cols] = onp.arange(len(sn.cols))
+    offsets = onp.asarray(offsets, int)
+    ncols = onp.asarray([len(sn.cols) for sn in supers], int)
+    rowpos = onp.full((len(supers), n), -1)
+    for s, sn in enumerate(supers):
+        rowpos[s, sn.cols + sn.rows] = onp.arange(len(sn.cols) + len(sn.rows))
+    none = size
+
+    def where(row_nodes, col_nodes):
+        """Store block of ``(row, col)`` in the panel owning ``col`` (or ``none``)."""
+        t = owner[col_nodes]
+        rp = rowpos[t, row_nodes]
+        idx = offsets[t] + rp * ncols[t] + colpos[col_nodes]
+        return onp.where(rp >= 0, idx, none)
+
+    diag_index = onp.full(n, none)
+    diag_index[fr] = where(fr, fr)
+    edge_index = onp.full(e, none)
+    edge_index_t = onp.full(e, none)
+    k = onp.flatnonzero(use)
+    edge_index[k] = where(i[k], j[k])
+    edge_index_t[k] = where(j[k], i[k])
+
+    height = [0] * len(supers)
+    for s, q in enumerate(parents):  # children come before parents
+        if q >= 0:
+            height[q] = max(height[q], height[s] + 1)
+    nlev = max(height) + 1 if supers else 0
+    by_level: List[List[int]] = [[] for _ in range(nlev)]
+    for s, h in enumerate(height):
+        by_level[h].append(s)
+
+    # Within a level, supernodes of similar size share one batched step (padding
+    # every front of a level to the level's largest would cost up to 100x the flops).
+    levels = {}
+    for h, members in enumerate(by_level):
+        for (cmax, rmax), group in _split_level(
+            [len(supers[s].cols) for s in members], [len(supers[s].rows) for s in members],
+            members, block,
+        ):
+            g11, g21, upd, cix, rix, pad = _padded_step(
+                _bucket(len(group)), cmax, rmax, none, none, n)
+            for t, s in enumerate(group):
+                sn = supers[s]
+                c, r = len(sn.cols), len(sn.rows)
+                full = offsets[s] + onp.arange((c + r) * c).reshape(c + r, c)
+                g11[t, :c, :c] = full[:c]
+                g21[t, :r, :c] = full[c:]
+                pad[t, :c] = False
+                cix[t, :c] = sn.cols
+                if r:
+                    rn = onp.asarray(sn.rows)
+                    rix[t, :r] = rn
+                    # Block (x, y) of U = L21 L21^T updates block (rows[x], rows[y]).
+                    upd[t, :r, :r] = where(rn[:, None], rn[None, :])
+            levels[(h, cmax, rmax)] = (g11, g21, upd, cix, rix, pad)
+    return diag_index, edge_index, edge_index_t, levels, size
+
+
+def _graph_structure(graph):
+    i = onp.asarray(graph.edges.i)
+    j = onp.asarray(graph.edges.j)
+    valid = onp.asarray(graph.edges.valid)
+    mask = onp.asarray(graph.node_mask)
+    anchor = onp.asarray(graph.anchor)
+    return i, j, valid, mask, anchor
+
+
+def plan_sparse(graph, block: int) -> SparsePlan:
+    """Plan the supernodal Cholesky of a concrete graph's normal equations.
+
+    ``block`` is the dof per node (7 Sim(3), 6 SE(3)). Only free nodes (live and not
+    the anchor) and valid edges between two distinct free nodes enter the structure;
+    every other block is dropped (fixed nodes' increments are zero). A stacked graph
+    (leading batch axis) gives a stacked plan: each graph keeps its own ordering and
+    panels, and the level shapes are the largest over the batch, so the plan runs
+    under ``jax.vmap``.
+    """
+    i, j, valid, mask, anchor = _graph_structure(graph)
+    batched = mask.ndim == 2
+    if not batched:
+        i, j, valid, mask, anchor = i[None], j[None], valid[None], mask[None], anchor[None]
+    raws = []
+    for k in range(mask.shape[0]):
+        free = mask[k] & (onp.arange(mask.shape[1]) != int(anchor[k]))
+        raws.append(_plan_arrays(i[k], j[k], valid[k], free, block))
+    return _finish(raws, mask.shape[1], block, batched)
+
+
+def _finish(raws, n: int, block: int, batched: bool) -> SparsePlan:
+    # Two spare blocks past the panels: ``zero`` (read by padded gathers, never
+    # written) and ``trash`` (target of dropped scatters, never read).
+    size = _bucket(max(r[4] for r in raws) + 2)
+    zero, trash = size - 2, size - 1
+    keys = sorted(set().union(*(r[3].keys() for r in raws)))
+    shapes = [
+        (max(r[3][k][0].shape[0] for r in raws if k in r[3]), k[1], k[2]) for k in keys
+    ]
+
+    per_graph = []
+    for di, ei, eit, levels, old in raws:
+        def renone(a, to, old=old):
+            return onp.where(onp.asarray(a) >= old, to, a)
+        lv = []
+        for key, (bsz, cmax, rmax) in zip(keys, shapes):
+            g11, g21, upd, cix, rix, pad = _padded_step(bsz, cmax, rmax, zero, trash, n)
+            if key in levels:
+                a11, a21, au, ac, ar, ap = levels[key]
+                b0 = a11.shape[0]
+                g11[:b0] = renone(a11, zero)
+                g21[:b0] = renone(a21, zero)
+                upd[:b0] = renone(au, trash)
+                cix[:b0] = ac
+                rix[:b0] = ar
+                pad[:b0] = ap
+            lv.append((g11, g21, upd, cix, rix, pad))
+        per_graph.append((renone(di, trash), renone(ei, trash), renone(eit, trash), lv))
+    nlev = len(keys)
+
+    def stack(xs, dtype=jnp.int32):
+        return jnp.asarray(onp.stack(xs) if batched else xs[0], dtype)
+
+    levels = tuple(
+        tuple(
+            stack([g[3][k][q] for g in per_graph], jnp.int32 if q < 5 else bool)
+            for q in range(6)
+        )
+        for k in range(nlev)
+    )
+    return SparsePlan(
+        diag_index=stack([g[0] for g in per_graph]),
+        edge_index=stack([g[1] for g in per_graph]),
+        edge_index_t=stack([g[2] for g in per_graph]),
+        levels=levels,
+        store_blocks=size,
+        num_nodes=n,
+        block=block,
+    )
+
+
+def plan_stats(plan: SparsePlan) -> dict:
+    """Level count, per-level padded shapes ``(B, C, R)`` in scalars and the dense
+    flops of one (padded) factorisation."""
+    b = plan.block
+    shapes = [(lv[0].shape[-3], lv[0].shape[-1] * b, lv[1].shape[-2] * b) for lv in plan.levels]
+    flops = sum(bs * (c**3 / 3 + r * c * c + r * r * c) for bs, c, r in shapes)
+    return dict(levels=len(shapes), shapes=shapes, flops=flops, store_blocks=plan.store_blocks)
+
+
+# --------------------------------------------------------------------------------------
+# Traced side: numeric factorisation and solves.
+# --------------------------------------------------------------------------------------
+
+
+class Factor(NamedTuple):
+    """Per level ``(L11, L21)``: ``(B, Cb, Cb)`` lower Cholesky blocks and ``(B, Rb, Cb)``."""
+
+    blocks: Tuple[Tuple[jax.Array, jax.Array], ...]
+
+
+def _to_dense(blocks: jax.Array) -> jax.Array:
+    """``(B, P, Q, b, b)`` -> ``(B, P b, Q b)``."""
+    bs, p, q, b, _ = blocks.shape
+    return jnp.transpose(blocks, (0, 1, 3, 2, 4)).reshape(bs, p * b, q * b)
+
+
+def _to_blocks(dense: jax.Array, b: int) -> jax.Array:
+    """``(B, P b, Q b)`` -> ``(B, P, Q, b, b)``."""
+    bs, pb, qb = dense.shape
+    return jnp.transpose(dense.reshape(bs, pb // b, b, qb // b, b), (0, 1, 3, 2, 4))
+
+
+def factor(plan: SparsePlan, diag: jax.Array, hij: jax.Array) -> Factor:
+    """Cholesky factor of the matrix with diagonal blocks ``diag`` ``(N, b, b)`` and
+    edge blocks ``hij`` ``(E, b, b)`` (block ``(i, j)``; ``(j, i)`` is its transpose).
+
+    Blocks the plan drops (fixed nodes, invalid edges) are ignored.
+    """
+    b = diag.shape[-1]
+    store = jnp.zeros((plan.store_blocks, b, b), diag.dtype)
+    store = store.at[plan.diag_index].add(diag)
+    store = store.at[plan.edge_index].add(hij)
+    store = store.at[plan.edge_index_t].add(jnp.swapaxes(hij, -1, -2))
+    out = []
+    for g11, g21, upd, _, _, pad in plan.levels:
+        a11 = _to_dense(store[g11])
+        padc = jnp.repeat(pad, b, axis=-1)
+        a11 = a11 + padc[..., None] * jnp.eye(a11.shape[-1], dtype=a11.dtype)
+        l11 = jax.lax.linalg.cholesky(a11, symmetrize_input=False)
+        if g21.shape[-2] == 0:
+            out.append((l11, jnp.zeros(l11.shape[:1] + (0, l11.shape[-1]), l11.dtype)))
+            continue
+        a21 = _to_dense(store[g21])
+        # L21 = A21 L11^-T
+        l21 = jax.lax.linalg.triangular_solve(
+            l11, a21, left_side=False, lower=True, transpose_a=True
+        )
+        u = jnp.einsum("brc,bsc->brs", l21, l21)
+        store = store.at[upd].add(-_to_blocks(u, b))
+        out.append((l11, l21))
+    return Factor(tuple(out))
+
+
+def solve(plan: SparsePlan, fac: Factor, rhs: jax.Array) -> jax.Array:
+    """Solve ``L L^T x = rhs`` for ``rhs`` ``(N, b)``; rows outside the plan get 0."""
+    n, b = rhs.shape
+    w = jnp.concatenate([rhs, jnp.zeros((1, b), rhs.dtype)])
+    ys = []
+    for (l11, l21), (_, _, _, cix, rix, _) in zip(fac.blocks, plan.levels):
+        w = w.at[n].set(0.0)
+        rc = w[cix].reshape(cix.shape[0], -1)
+        y = jax.lax.linalg.triangular_solve(l11, rc[..., None], left_side=True, lower=True)[..., 0]
+        ys.append(y)
+        if rix.shape[-1]:
+            dw = jnp.einsum("brc,bc->br", l21, y).reshape(rix.shape + (b,))
+            w = w.at[rix].add(-dw)
+    x = jnp.zeros_like(w)
+    for (l11, l21), (_, _, _, cix, rix, _), y in zip(
+        reversed(fac.blocks), reversed(plan.levels), reversed(ys)
+    ):
+        if rix.shape[-1]:
+            x = x.at[n].set(0.0)
+            y = y - jnp.einsum("brc,br->bc", l21, x[rix].reshape(rix.shape[0], -1))
+        xc = jax.lax.linalg.triangular_solve(
+            l11, y[..., None], left_side=True, lower=True, transpose_a=True
+        )[..., 0]
+        x = x.at[cix].set(xc.reshape(cix.shape + (b,)))
+    return x[:n]

@@ -1,0 +1,196 @@
+"""Sparse supernodal Cholesky of the normal equations (issue 3: sparse direct solver).
+
+The factor-and-solve is checked against a dense numpy solve of the same block
+matrix assembled independently here, on the structures of real room graphs
+(padding, anchor, duplicate and self edges included), in float64 and float32,
+single and stacked (vmap); then end to end through ``optimize``: sparse and dense
+solves give the same optimum and the same implicit gradients.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax_dataclasses as jdc
+import numpy as onp
+import pytest
+from jax import numpy as jnp
+
+from lexisg_jax import LexisgError
+from lexisg_jax.graph import make_room_graph, stack_graphs
+from lexisg_jax.optim import OptimizerConfig, optimize, sparse_plan
+from lexisg_jax.optim import sparse_cholesky as sc
+from lexisg_jax.random_graphs import perturb_poses, random_room_graph
+from lexisg_jax.sim3 import Sim3
+
+
+def _free(graph):
+    mask = onp.asarray(graph.node_mask)
+    return mask & (onp.arange(mask.size) != int(graph.anchor))
+
+
+def _random_system(graph, b, seed, dtype=onp.float64):
+    """Random SPD block system on the graph's structure, and its dense matrix."""
+    rng = onp.random.default_rng(seed)
+    i, j = onp.asarray(graph.edges.i), onp.asarray(graph.edges.j)
+    valid, free = onp.asarray(graph.edges.valid), _free(graph)
+    n, e = free.size, i.size
+    jac = rng.normal(size=(e, 2, b, b))  # per-edge Jacobian blocks: H = sum J^T J
+    diag = onp.zeros((n, b, b))
+    hij = onp.zeros((e, b, b))
+    dense = onp.zeros((n * b, n * b))
+    for k in range(e):
+        a, c = jac[k]
+        hii, hjj, hac = a.T @ a, c.T @ c, a.T @ c
+        hij[k] = hac
+        if valid[k]:
+            diag[i[k]] += hii
+            diag[j[k]] += hjj
+    diag += 0.1 * onp.eye(b)  # damping keeps it definite
+    for u in range(n):
+        if free[u]:
+            dense[u * b:(u + 1) * b, u * b:(u + 1) * b] += diag[u]
+    for k in range(e):
+        a, c = int(i[k]), int(j[k])
+        if valid[k] and free[a] and free[c] and a != c:
+            dense[a * b:(a + 1) * b, c * b:(c + 1) * b] += hij[k]
+            dense[c * b:(c + 1) * b, a * b:(a + 1) * b] += hij[k].T
+    rhs = rng.normal(size=(n, b)) * free[:, None]
+    keep = onp.repeat(free, b)
+    x = onp.zeros(n * b)
+    x[keep] = onp.linalg.solve(dense[onp.ix_(keep, keep)], rhs.reshape(-1)[keep])
+    return diag.astype(dtype), hij.astype(dtype), rhs.astype(dtype), x.reshape(n, b)
+
+
+_solve = jax.jit(lambda p, d, h, r: sc.solve(p, sc.factor(p, d, h), r))
+
+
+@pytest.mark.parametrize("rooms", [2, 5, 23, 50])
+@pytest.mark.parametrize("block", [7, 6])
+def test_factor_solve_matches_dense(rooms, block):
+    graph = random_room_graph(rooms, seed=rooms, loop_closure_fraction=0.4).graph
+    plan = sc.plan_sparse(graph, block)
+    diag, hij, rhs, want = _random_system(graph, block, seed=rooms)
+    got = onp.asarray(_solve(plan, diag, hij, rhs))
+    onp.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-10 * onp.abs(want).max())
+    assert onp.all(got[~_free(graph)] == 0.0)
+
+
+def test_float32_matches_dense():
+    graph = random_room_graph(40, seed=3).graph
+    plan = sc.plan_sparse(graph, 7)
+    diag, hij, rhs, want = _random_system(graph, 7, seed=3, dtype=onp.float32)
+    got = onp.asarray(_solve(plan, diag, hij, rhs))
+    assert got.dtype == onp.float32
+    onp.testing.assert_allclose(got, want, rtol=2e-3, atol=2e-3 * onp.abs(want).max())
+
+
+def test_odd_structures_padding_duplicates_and_components():
+    # Two components (the anchor's and another), a duplicate edge, a triangle, padded
+    # node and edge slots: the plan keeps exactly what the dense matrix has.
+    poses = onp.tile(onp.array([1.0, 0, 0, 0, 0, 0, 0, 0]), (9, 1))
+    edges_i = [0, 1, 1, 2, 4, 5, 6, 6, 7]
+    edges_j = [1, 2, 2, 3, 5, 6, 7, 4, 8]
+    meas = onp.tile(onp.array([1.0, 0, 0, 0, 0, 0, 0, 0]), (len(edges_i), 1))
+    graph = make_room_graph(poses, edges_i, edges_j, meas, onp.eye(7), node_capacity=16,
+                            edge_capacity=16)
+    plan = sc.plan_sparse(graph, 7)
+    diag, hij, rhs, want = _random_system(graph, 7, seed=11)
+    got = onp.asarray(_solve(plan, diag, hij, rhs))
+    onp.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+
+
+def test_stacked_plan_under_vmap_matches_each_graph():
+    graphs = [random_room_graph(n, seed=s, node_capacity=32, edge_capacity=64).graph
+              for n, s in [(9, 0), (20, 1), (32, 2)]]
+    stacked = stack_graphs(graphs)
+    plan = sc.plan_sparse(stacked, 7)
+    systems = [_random_system(g, 7, seed=k) for k, g in enumerate(graphs)]
+    diag, hij, rhs, want = (onp.stack(x) for x in zip(*systems))
+    got = jax.jit(jax.vmap(lambda p, d, h, r: sc.solve(p, sc.factor(p, d, h), r)))(
+        plan, diag, hij, rhs)
+    onp.testing.assert_allclose(onp.asarray(got), want, rtol=1e-9, atol=1e-10)
+
+
+def test_indefinite_matrix_gives_nan_not_an_exception():
+    graph = random_room_graph(12, seed=0).graph
+    plan = sc.plan_sparse(graph, 7)
+    diag, hij, rhs, _ = _random_system(graph, 7, seed=0)
+    diag = -diag
+    got = onp.asarray(_solve(plan, diag, hij, rhs))
+    assert not onp.all(onp.isfinite(got))
+
+
+def test_nested_dissection_keeps_chain_levels_logarithmic():
+    # A 512-room walk: the tree of supernodes is shallow (levels ~ log N, not N),
+    # and the padded factorisation is far cheaper than dense.
+    graph = random_room_graph(512, seed=0).graph
+    stats = sc.plan_stats(sc.plan_sparse(graph, 7))
+    assert stats["levels"] <= 64
+    dense_flops = (512 * 7) ** 3 / 3
+    assert stats["flops"] < dense_flops / 50
+
+
+def test_optimize_sparse_equals_dense():
+    graph = random_room_graph(40, seed=5).graph
+    dense, info_d = optimize(graph, OptimizerConfig(linear_solver="cholesky"))
+    sparse, info_s = optimize(graph, OptimizerConfig(linear_solver="sparse"))
+    assert bool(info_s.converged)
+    assert int(info_s.iterations) == int(info_d.iterations)
+    onp.testing.assert_allclose(float(info_s.final_cost), float(info_d.final_cost), rtol=1e-10)
+    onp.testing.assert_allclose(
+        onp.asarray(sparse.poses.wxyz_xyz_logs), onp.asarray(dense.poses.wxyz_xyz_logs),
+        atol=1e-9)
+
+
+def test_auto_uses_sparse_above_dense_max_dof_and_batches():
+    # Two graphs of one structure (one plan shape: one compile each path) with
+    # different measurements and starts.
+    base = random_room_graph(14, seed=4, node_capacity=16, edge_capacity=32).graph
+    other = perturb_poses(base, seed=1, max_rotation=0.3, max_log_scale=0.2)
+    scaled = jnp.asarray(base.edges.sqrt_info) * 1.5
+    other = jdc.replace(other, edges=jdc.replace(other.edges, sqrt_info=scaled))
+    graphs = [base, other]
+    cfg = OptimizerConfig(dense_max_dof=64)  # 16 slots x 7 > 64: sparse
+    assert cfg.wants_sparse(16) and not OptimizerConfig().wants_sparse(16)
+    solo = [optimize(g, cfg)[1] for g in graphs]
+    _, info = optimize(stack_graphs(graphs), cfg)
+    dense = [optimize(g, OptimizerConfig(linear_solver="cholesky"))[1] for g in graphs]
+    assert float(solo[0].final_cost) != float(solo[1].final_cost)
+    for k in range(2):
+        assert bool(info.converged[k])
+        onp.testing.assert_allclose(float(info.final_cost[k]), float(solo[k].final_cost),
+                                    rtol=1e-10)
+        onp.testing.assert_allclose(float(solo[k].final_cost), float(dense[k].final_cost),
+                                    rtol=1e-10)
+
+
+@pytest.mark.slow  # compiles the forward and implicit backward passes twice (~1 min)
+def test_gradients_through_sparse_solve_match_dense():
+    graph = random_room_graph(14, seed=2).graph
+
+    def loss(measured, cfg, plan=None):
+        edges = jdc.replace(graph.edges, measured=Sim3(measured))
+        solved, _ = optimize(jdc.replace(graph, edges=edges), cfg, plan=plan)
+        return jnp.sum(solved.poses.translation() ** 2)
+
+    measured = graph.edges.measured.wxyz_xyz_logs
+    cfg_s = OptimizerConfig(linear_solver="sparse")
+    plan = sparse_plan(graph, cfg_s)
+    g_sparse = jax.grad(lambda m: loss(m, cfg_s, plan))(measured)
+    g_dense = jax.grad(lambda m: loss(m, OptimizerConfig(linear_solver="cholesky")))(measured)
+    assert float(jnp.max(jnp.abs(g_dense))) > 1e-3
+    onp.testing.assert_allclose(onp.asarray(g_sparse), onp.asarray(g_dense), atol=1e-7)
+
+
+def test_plan_for_another_shape_is_refused():
+    small = random_room_graph(8, seed=0).graph
+    big = random_room_graph(40, seed=0).graph
+    with pytest.raises(LexisgError, match="plan"):
+        optimize(big, OptimizerConfig(linear_solver="sparse"),
+                 plan=sparse_plan(small, OptimizerConfig(linear_solver="sparse")))
+
+
+def test_plan_cache_reuses_plans():
+    graph = random_room_graph(16, seed=9).graph
+    cfg = OptimizerConfig(linear_solver="sparse")
+    assert sparse_plan(graph, cfg) is sparse_plan(graph, cfg)
