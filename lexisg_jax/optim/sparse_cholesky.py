@@ -427,12 +427,14 @@ def _finish(raws, n: int, block: int, batched: bool) -> SparsePlan:
         per_graph.append((renone(di, trash), renone(ei, trash), renone(eit, trash), lv))
     nlev = len(keys)
 
-    def stack(xs, dtype=jnp.int32):
-        return jnp.asarray(onp.stack(xs) if batched else xs[0], dtype)
+    def stack(xs, dtype=onp.int32):
+        # Cast on the host and device_put: ``jnp.asarray`` stages a small jitted copy
+        # that compiles once per array shape (~1 s for a plan's ~100 shapes).
+        return jax.device_put(onp.ascontiguousarray(onp.stack(xs) if batched else xs[0], dtype))
 
     levels = tuple(
         tuple(
-            stack([g[3][k][q] for g in per_graph], jnp.int32 if q < 5 else bool)
+            stack([g[3][k][q] for g in per_graph], onp.int32 if q < 5 else bool)
             for q in range(6)
         )
         for k in range(nlev)
