@@ -66,40 +66,56 @@ def _block(out):
     return jax.block_until_ready(out)
 
 
-def _time_pair(graph, config, mode, repeats):
-    """Compile once, then interleave ours and GTSAM's warm runs."""
-    t0 = time.perf_counter()
-    check_optimizable(graph)
-    t_validate = time.perf_counter() - t0
+def _interleaved(graph, config, repeats, reference):
+    """Plan (sparse only), compile once, then interleave ours and ``reference()``'s warm
+    runs. ``reference`` returns ``(result, seconds)``. Returns the last info, the last
+    reference result and the timings common to every row."""
     t0 = time.perf_counter()
     if config.wants_sparse(graph.node_mask.shape[-1]):
         sparse_plan(graph, config)  # host-side ordering; cached for the timed calls
     t_plan = time.perf_counter() - t0
     t0 = time.perf_counter()
-    solved, info = _block(optimize(graph, config, validate=False))
+    _, info = _block(optimize(graph, config, validate=False))
     t_first = time.perf_counter() - t0
     ours, theirs = [], []
     ref = None
     for _ in range(repeats):
         t0 = time.perf_counter()
-        solved, info = _block(optimize(graph, config, validate=False))
+        _, info = _block(optimize(graph, config, validate=False))
         ours.append(time.perf_counter() - t0)
-        ref = gtsam_solve(graph, mode=mode)
-        theirs.append(ref.seconds)
+        ref, seconds = reference()
+        theirs.append(seconds)
     t_ours = statistics.median(ours)
+    times = dict(
+        compile=max(t_first - t_ours, 0.0),
+        ours=t_ours,
+        gtsam=statistics.median(theirs),
+        ours_min=min(ours),
+        gtsam_min=min(theirs),
+        plan=t_plan,
+    )
+    return info, ref, times
+
+
+def _time_pair(graph, config, mode, repeats):
+    """One graph: ours against GTSAM on the same input."""
+    t0 = time.perf_counter()
+    check_optimizable(graph)
+    t_validate = time.perf_counter() - t0
+
+    def reference():
+        r = gtsam_solve(graph, mode=mode)
+        return r, r.seconds
+
+    info, ref, times = _interleaved(graph, config, repeats, reference)
     return dict(
         ours_cost=float(info.final_cost),
         ours_iters=int(info.iterations),
         converged=bool(info.converged),
         gtsam_cost=ref.final_cost,
         gtsam_iters=ref.iterations,
-        compile=max(t_first - t_ours, 0.0),
-        ours=t_ours,
-        gtsam=statistics.median(theirs),
-        ours_min=min(ours),
-        gtsam_min=min(theirs),
         validate=t_validate,
-        plan=t_plan,
+        **times,
     )
 
 
@@ -123,25 +139,15 @@ def _batch(num_graphs, rooms, config, repeats):
     for g in graphs:
         check_optimizable(g)
     t_validate = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    if config.wants_sparse(stacked.node_mask.shape[-1]):
-        sparse_plan(stacked, config)
-    t_plan = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    _, info = _block(optimize(stacked, config, validate=False))
-    t_first = time.perf_counter() - t0
-    ours, theirs = [], []
-    refs = None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        _, info = _block(optimize(stacked, config, validate=False))
-        ours.append(time.perf_counter() - t0)
-        refs = [gtsam_solve(g) for g in graphs]
-        theirs.append(sum(r.seconds for r in refs))
+
+    def reference():
+        rs = [gtsam_solve(g) for g in graphs]
+        return rs, sum(r.seconds for r in rs)
+
+    info, refs, times = _interleaved(stacked, config, repeats, reference)
     oc = onp.asarray(info.final_cost)
     gc = onp.array([r.final_cost for r in refs])
     rel = (oc - gc) / onp.abs(gc)
-    t_ours = statistics.median(ours)
     return dict(
         ours_cost=float(oc.sum()),
         gtsam_cost=float(gc.sum()),
@@ -149,13 +155,8 @@ def _batch(num_graphs, rooms, config, repeats):
         ours_iters=int(onp.asarray(info.iterations).max()),
         gtsam_iters=max(r.iterations for r in refs),
         converged=bool(onp.asarray(info.converged).all()),
-        compile=max(t_first - t_ours, 0.0),
-        ours=t_ours,
-        gtsam=statistics.median(theirs),
-        ours_min=min(ours),
-        gtsam_min=min(theirs),
         validate=t_validate,
-        plan=t_plan,
+        **times,
     )
 
 

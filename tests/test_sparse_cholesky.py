@@ -121,11 +121,12 @@ def test_indefinite_matrix_gives_nan_not_an_exception():
 
 
 def test_nested_dissection_keeps_chain_levels_logarithmic():
-    # A 512-room walk: the tree of supernodes is shallow (levels ~ log N, not N),
-    # and the padded factorisation is far cheaper than dense.
+    # A 512-room walk: the tree of supernodes is shallow (levels ~ log N, not N; the
+    # batched steps bound the levels from above), and the padded factorisation is far
+    # cheaper than dense.
     graph = random_room_graph(512, seed=0).graph
     stats = sc.plan_stats(sc.plan_sparse(graph, 7))
-    assert stats["levels"] <= 64
+    assert stats["steps"] <= 64
     dense_flops = (512 * 7) ** 3 / 3
     assert stats["flops"] < dense_flops / 50
 

@@ -26,6 +26,7 @@ from functools import partial
 import jax
 import numpy as onp
 
+from ..errors import LexisgError
 from ..graph import RoomPoseGraph
 from ..sim3 import Sim3
 from ..validation import is_traced
@@ -141,8 +142,6 @@ def optimize(
     if plan is None and config.wants_sparse(n) and not is_traced(graph):
         plan = sparse_plan(graph, config)
     if plan is not None and (plan.num_nodes != n or plan.block != block_size(config)):
-        from ..errors import LexisgError
-
         raise LexisgError(
             f"plan: made for {plan.num_nodes} node slots of {plan.block} dof, the graph has "
             f"{n} slots of {block_size(config)} dof"

@@ -32,10 +32,7 @@ def solve_sparse(plan, system: BlockSystem, damp: jax.Array, rhs: jax.Array) -> 
 
     Fixed nodes (not in the plan) get ``x = 0``, as in the dense solve.
     """
-    nb = rhs.shape[-1]
-    eye = jnp.eye(nb, dtype=rhs.dtype)
-    diag = system.diag + damp[:, :, None] * eye
-    fac = sparse_cholesky.factor(plan, diag, system.hij)
+    fac = sparse_cholesky.factor(plan, diagonal_blocks(system, damp), system.hij)
     return sparse_cholesky.solve(plan, fac, rhs)
 
 

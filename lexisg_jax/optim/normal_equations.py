@@ -106,10 +106,7 @@ def dense_matrix(system: BlockSystem, damp: jax.Array) -> jax.Array:
     dt = system.hij.dtype
     fe = (system.free[system.i] & system.free[system.j]).astype(dt)[:, None, None]
     hij = system.hij * fe
-    fixed = (~system.free).astype(dt)[:, None]
-    eye = jnp.eye(nb, dtype=dt)
-    dblk = system.diag + (damp + fixed)[:, :, None] * eye
-    blocks = jnp.concatenate([dblk, hij, jnp.swapaxes(hij, -1, -2)])
+    blocks = jnp.concatenate([diagonal_blocks(system, damp), hij, jnp.swapaxes(hij, -1, -2)])
     idx = jnp.arange(n, dtype=system.i.dtype)
     rows = jnp.concatenate([idx, system.i, system.j])
     cols = jnp.concatenate([idx, system.j, system.i])

@@ -28,6 +28,7 @@ matrix gives NaN, which the LM step rejects like the dense solver's.
 
 from __future__ import annotations
 
+import functools
 from collections import deque
 from typing import List, NamedTuple, Sequence, Tuple
 
@@ -216,14 +217,17 @@ def _split_level(cols, rows, members, b: int):
     """Group one level's supernodes into at most 3 padded batches of least cost.
 
     Cost of a batch: ``bucket(count) * flops(bucket(max c), bucket(max r))`` plus a
-    fixed per-step overhead. Members are sorted by their own cost and split into
-    contiguous runs (exhaustive over 1, 2 or 3 runs).
+    fixed per-step overhead. Members are sorted by their own cost and split into 1, 2
+    or 3 contiguous runs, the cut points searched over at most 16 evenly spaced
+    positions.
     """
     cols = onp.asarray(cols)
     rows = onp.asarray(rows)
     m = cols.size
     srt = onp.argsort(-_front_flops(cols, rows, b), kind="stable")
     cs, rs = cols[srt], rows[srt]
+
+    @functools.lru_cache(maxsize=None)
     def run_cost(a, z):
         cm = _bucket(int(cs[a:z].max()))
         rm = _bucket(int(rs[a:z].max())) if rs[a:z].max() > 0 else 0
@@ -425,7 +429,6 @@ def _finish(raws, n: int, block: int, batched: bool) -> SparsePlan:
                 pad[:b0] = ap
             lv.append((g11, g21, upd, cix, rix, pad))
         per_graph.append((renone(di, trash), renone(ei, trash), renone(eit, trash), lv))
-    nlev = len(keys)
 
     def stack(xs, dtype=onp.int32):
         # Cast on the host and device_put: ``jnp.asarray`` stages a small jitted copy
@@ -437,7 +440,7 @@ def _finish(raws, n: int, block: int, batched: bool) -> SparsePlan:
             stack([g[3][k][q] for g in per_graph], onp.int32 if q < 5 else bool)
             for q in range(6)
         )
-        for k in range(nlev)
+        for k in range(len(keys))
     )
     return SparsePlan(
         diag_index=stack([g[0] for g in per_graph]),
@@ -451,12 +454,13 @@ def _finish(raws, n: int, block: int, batched: bool) -> SparsePlan:
 
 
 def plan_stats(plan: SparsePlan) -> dict:
-    """Level count, per-level padded shapes ``(B, C, R)`` in scalars and the dense
-    flops of one (padded) factorisation."""
+    """Number of batched steps, their padded shapes ``(B, C, R)`` in scalars and the
+    dense flops of one (padded) factorisation. Steps >= tree levels (a level is split
+    into at most three steps)."""
     b = plan.block
     shapes = [(lv[0].shape[-3], lv[0].shape[-1] * b, lv[1].shape[-2] * b) for lv in plan.levels]
     flops = sum(bs * (c**3 / 3 + r * c * c + r * r * c) for bs, c, r in shapes)
-    return dict(levels=len(shapes), shapes=shapes, flops=flops, store_blocks=plan.store_blocks)
+    return dict(steps=len(shapes), shapes=shapes, flops=flops, store_blocks=plan.store_blocks)
 
 
 # --------------------------------------------------------------------------------------
