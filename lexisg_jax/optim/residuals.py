@@ -84,6 +84,33 @@ def _relative(ti, tj, z):
     return tij, L.log_vector(L.compose(L.inverse(xz), tij))
 
 
+def _staged(fn, *args):
+    """``vmap(fn)`` over the leading axis, its output materialised in buffers.
+
+    XLA fuses component-wise group arithmetic into loop kernels that write the
+    stacked outputs one component at a time, and each component re-evaluates every
+    shared producer it reads (the moment series of exp/log, the composed
+    rotation): ~3-5x the work per stage, compounding over chained stages (the
+    retraction of 128 rooms took 160 us unstaged, 60 us staged). An
+    ``optimization_barrier`` between stages makes each stage one materialised
+    array.
+    """
+    return jax.lax.optimization_barrier(jax.vmap(fn)(*args))
+
+
+def _relative_staged(ti, tj, z):
+    """``(E, 8)`` parameters of ``T_i^-1 T_j`` and ``(E, 7)`` ``Log(Z^-1 T_i^-1 T_j)``."""
+    tij = _staged(
+        lambda a, b: L.to_params(L.compose(L.inverse(L.from_params(a)), L.from_params(b))),
+        ti, tj,
+    )
+    r = _staged(
+        lambda c, t: L.log_vector(L.compose(L.inverse(L.from_params(c)), L.from_params(t))),
+        z, tij,
+    )
+    return tij, r
+
+
 def _ad(r: jax.Array) -> jax.Array:
     """``(*, 7, 7)`` the algebra adjoint ``ad_r`` (``ad_r x = [r, x]``)."""
     rho, om, sig = r[..., :3], r[..., 3:6], r[..., 6]
@@ -147,8 +174,13 @@ def edge_linearization(ti, tj, z, s, config: OptimizerConfig):
     The edge's gradient in right increments is ``(w A^T e, w B^T e)`` and its cost
     ``0.5 rho``. Not masked: callers pass identity stand-ins for invalid edges.
     """
-    nb = block_size(config)
     tij, r = _relative(ti, tj, z)
+    return _edge_terms(tij, r, s, config)
+
+
+def _edge_terms(tij, r, s, config: OptimizerConfig):
+    """:func:`edge_linearization` from ``T_ij`` (component form) and ``r``."""
+    nb = block_size(config)
     adinv = _adjoint_of_inverse(tij)
     jinv = inverse_right_jacobian(r)
     if nb == 6:
@@ -171,7 +203,10 @@ def linearize(
 ) -> Linearization:
     """Residuals, Jacobian blocks, robust weights and cost at ``params`` ``(N, 8)``."""
     ti, tj, z, s, valid = safe_edge_inputs(params, graph)
-    e, ja, jb, rho, w = jax.vmap(lambda *x: edge_linearization(*x, config))(ti, tj, z, s)
+    tij, r = _relative_staged(ti, tj, z)
+    e, ja, jb, rho, w = jax.vmap(lambda t, rr, ss: _edge_terms(L.from_params(t), rr, ss, config))(
+        tij, r, s
+    )
     e = jnp.where(valid[:, None], e, 0.0)
     ja = jnp.where(valid[:, None, None], ja, 0.0)
     jb = jnp.where(valid[:, None, None], jb, 0.0)
@@ -196,7 +231,8 @@ def retract(params: jax.Array, delta: jax.Array) -> jax.Array:
             [delta, jnp.zeros(delta.shape[:-1] + (7 - nb,), delta.dtype)], axis=-1
         )
 
-    def one(p, d):
-        return L.to_params(L.normalize(L.compose(L.from_params(p), L.exp_params(d))))
-
-    return jax.vmap(one)(params, delta)
+    step = _staged(lambda d: L.to_params(L.exp_params(d)), delta)
+    moved = _staged(
+        lambda p, d: L.to_params(L.compose(L.from_params(p), L.from_params(d))), params, step
+    )
+    return jax.vmap(lambda c: L.to_params(L.normalize(L.from_params(c))))(moved)
