@@ -235,7 +235,12 @@ class StreamingMapper:
         if config.mode == "rooms" and cue_encoder is None:
             raise LexisgError("cue_encoder: required in 'rooms' mode (transition cues)")
         self.config = config
-        self.optimizer = optimizer or OptimizerConfig(robust_loss="huber", robust_scale=3.0)
+        # Dense solves up to 512 unknowns (the mapper's 64-slot graphs): its graph
+        # changes structure with every room, and a sparse plan per structure would
+        # mean host planning and new compiled shapes on the stream.
+        self.optimizer = optimizer or OptimizerConfig(
+            robust_loss="huber", robust_scale=3.0, dense_max_dof=512
+        )
         self.reconstructor = reconstructor
         self.cue_encoder = cue_encoder
         self.segmenter = segmenter

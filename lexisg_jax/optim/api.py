@@ -46,14 +46,30 @@ def _is_batched(graph: RoomPoseGraph) -> bool:
     return graph.poses.wxyz_xyz_logs.ndim == 3
 
 
-@partial(jax.jit, static_argnums=(0,))
-def _solve_one(config: OptimizerConfig, graph: RoomPoseGraph, plan):
+def _solve_one_impl(config: OptimizerConfig, graph: RoomPoseGraph, plan):
     return solve_differentiable(config, graph, plan)
 
 
-@partial(jax.jit, static_argnums=(0,))
-def _solve_batch(config: OptimizerConfig, graph: RoomPoseGraph, plan):
+def _solve_batch_impl(config: OptimizerConfig, graph: RoomPoseGraph, plan):
     return jax.vmap(lambda g, p: solve_differentiable(config, g, p))(graph, plan)
+
+
+# Programs with a sparse plan hold hundreds of small gather/scatter/copy kernels (a
+# few per factorisation step); XLA's CPU fusion emitters (MLIR) take ~30 ms to
+# compile each, its classic emitters about half that, for the same warm speed on
+# these programs (parking-garage: compile 19 -> 9 s, warm 0.59 -> 0.66 s; 128 rooms:
+# 12 -> 7 s, warm equal). Small dense programs keep the default: there the fusion
+# emitters' code is faster (8 rooms 0.4 vs 0.6 ms) and compiles in ~6 s anyway.
+_SPARSE_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+
+_solve_one = jax.jit(_solve_one_impl, static_argnums=(0,))
+_solve_batch = jax.jit(_solve_batch_impl, static_argnums=(0,))
+_solve_one_sparse = jax.jit(
+    _solve_one_impl, static_argnums=(0,), compiler_options=_SPARSE_COMPILER_OPTIONS
+)
+_solve_batch_sparse = jax.jit(
+    _solve_batch_impl, static_argnums=(0,), compiler_options=_SPARSE_COMPILER_OPTIONS
+)
 
 
 def _structure_key(graph: RoomPoseGraph, block: int) -> bytes:
@@ -146,7 +162,10 @@ def optimize(
             f"plan: made for {plan.num_nodes} node slots of {plan.block} dof, the graph has "
             f"{n} slots of {block_size(config)} dof"
         )
-    solve = _solve_batch if _is_batched(graph) else _solve_one
+    if plan is None:
+        solve = _solve_batch if _is_batched(graph) else _solve_one
+    else:
+        solve = _solve_batch_sparse if _is_batched(graph) else _solve_one_sparse
     params, info = solve(config, graph, plan)
     solved = RoomPoseGraph(
         poses=Sim3(params), node_mask=graph.node_mask, anchor=graph.anchor, edges=graph.edges

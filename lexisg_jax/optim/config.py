@@ -41,11 +41,12 @@ class OptimizerConfig:
         the per-edge blocks; see ``cg_preconditioner``).
     dense_max_dof
         Largest ``N * dof`` (``N`` the node capacity) solved densely under ``"auto"``.
-        The default 512 (73 Sim(3) rooms) is where sparse Cholesky overtook dense on
-        the 2-core development CPU (32 rooms, 224 unknowns: dense 0.4 ms, sparse
-        0.6 ms per factorisation and solve; 128 rooms: dense 12-26 ms, sparse
-        1.3 ms), and keeps the streaming mapper's graphs (64 slots) dense, where
-        planning on the host per call would cost more than it saves.
+        The default 160 (22 Sim(3) rooms) is where sparse Cholesky overtook dense in
+        whole solves on the 2-core development CPU (16 rooms: dense 0.90 ms, sparse
+        1.07 ms; 24 rooms: dense 1.97, sparse 1.50; 32 rooms: 1.68 vs 1.51). The
+        streaming mapper sets 512 for its 64-slot graphs, whose structure changes
+        with every room (a sparse plan per structure would cost host planning and
+        new compiled shapes on the stream).
     cg_max_iterations, cg_tolerance, cg_forcing_max
         Conjugate-gradient limits. Each LM step solves to the relative residual
         ``clip(|g| / |g_0|, cg_tolerance, cg_forcing_max)`` (inexact Newton: loose
@@ -73,7 +74,7 @@ class OptimizerConfig:
     robust_scale: float = 1.0
     mode: str = "sim3"
     linear_solver: str = "auto"
-    dense_max_dof: int = 512
+    dense_max_dof: int = 160
     cg_max_iterations: int = 2000
     cg_tolerance: float = 1e-10
     cg_forcing_max: float = 1e-3

@@ -7,7 +7,9 @@ instead of hundreds of small kernels (matrix products, concatenations, scans).
 The tests check it against ``Sim3`` to rounding.
 
 Elements are tuples ``(q, t, s)`` with ``q = (w, x, y, z)`` a unit quaternion,
-``t = (x, y, z)`` and ``s`` the log-scale; 3-vectors are tuples of arrays.
+``t = (x, y, z)`` and ``s`` the log-scale; 3-vectors are tuples of arrays. The
+components may be scalars (under ``vmap``) or whole ``(N,)`` columns (batched);
+:func:`materialise` makes a batched stage's outputs real buffers (see there why).
 """
 
 from __future__ import annotations
@@ -19,24 +21,60 @@ from jax import numpy as jnp
 
 __all__ = [
     "compose", "inverse", "exp", "log", "log_vector", "exp_params", "from_params", "to_params",
-    "rotation_matrix", "normalize",
+    "rotation_matrix", "normalize", "tangent", "materialise", "stack_rows",
 ]
 
-# Series terms per moment m_0..m_8 for |s| <= 1. m_0..m_2 enter W directly (last term
-# < 1/20! ~ 4e-19); m_3..m_8 only multiply theta^2 <= 0.01 powers in the Taylor branch
-# of W, so they need fewer digits (e.g. m_7, m_8 are scaled by <= 2.5e-11).
-_SERIES_TERMS = (20, 20, 20, 14, 14, 10, 10, 6, 6)
+# For |s| <= 1 the moments come from m_8's series (last term 1/(17! 26) ~ 1e-16) and
+# the downward recurrence m_{n-1} = (e^s - s m_n) / n, which damps m_8's error by
+# |s|^8 / 8! on the way to m_0. m_3..m_8 only multiply theta^2 <= 0.01 powers in the
+# Taylor branch of W (e.g. m_7, m_8 are scaled by <= 2.5e-11).
+_M8_SERIES_TERMS = 18
 _SERIES_RADIUS = 1.0
 _THETA_SQ_TAYLOR = 0.01
 
 
 def from_params(p):
-    return (p[0], p[1], p[2], p[3]), (p[4], p[5], p[6]), p[7]
+    """Components of ``(..., 8)`` parameters (one element, or columns of a batch)."""
+    return (p[..., 0], p[..., 1], p[..., 2], p[..., 3]), (p[..., 4], p[..., 5], p[..., 6]), p[..., 7]
 
 
 def to_params(x):
     q, t, s = x
-    return jnp.stack([*q, *t, s])
+    return jnp.stack([*q, *t, s], axis=-1)
+
+
+def tangent(d):
+    """``(rho, omega, sigma)`` components of ``(..., 7)`` tangents."""
+    return (d[..., 0], d[..., 1], d[..., 2]), (d[..., 3], d[..., 4], d[..., 5]), d[..., 6]
+
+
+def stack_rows(leaves) -> jax.Array:
+    """``(k, N)`` buffer of ``k`` arrays ``(N,)``, written one row at a time.
+
+    Each row is an in-place dynamic-update-slice, a fusion of its own that loops
+    over that row only (vectorised). ``jnp.stack`` instead becomes one
+    concatenate fusion that evaluates, per output element, the whole expression of
+    its component: every shared producer (exp/log series, composed rotations) is
+    re-evaluated per component and the branchy loop is not vectorised, ~3x the
+    time of a Sim(3) exp (``optimization_barrier`` does not stop that: XLA's CPU
+    pipeline removes it before fusion).
+    """
+    leaves = list(leaves)
+    buf = jnp.zeros((len(leaves),) + leaves[0].shape, leaves[0].dtype)
+    for k, x in enumerate(leaves):
+        buf = buf.at[k].set(x)
+    return buf
+
+
+def materialise(tree):
+    """``tree`` (a pytree of equal-shape arrays) read back from a :func:`stack_rows` buffer.
+
+    Ends a batched stage: later stages read the buffer's rows instead of fusing
+    (and re-evaluating) this stage's arithmetic.
+    """
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    buf = stack_rows(leaves)
+    return jax.tree_util.tree_unflatten(treedef, [buf[k] for k in range(len(leaves))])
 
 
 def _cross(a, b):
@@ -98,13 +136,17 @@ def _moments(s):
     """``m_n(s) = int_0^1 u^n e^{s u} du`` for n = 0..8 (elementwise)."""
     small = jnp.abs(s) <= _SERIES_RADIUS
     ss = jnp.where(small, s, 0.0)
-    # Series: m_n = sum_k s^k / (k! (n + k + 1)), Horner in s.
-    series = []
-    for n, terms in enumerate(_SERIES_TERMS):
-        acc = jnp.zeros_like(ss) + 1.0 / (n + terms)
-        for k in range(terms - 2, -1, -1):
-            acc = acc * ss / (k + 1) + 1.0 / (n + k + 1)
-        series.append(acc)
+    # Series m_8 = sum_k s^k / (k! (k + 9)), Horner in s (products by constant
+    # reciprocals: a chain of divides would not fuse), then recur downwards.
+    terms = _M8_SERIES_TERMS
+    acc = jnp.zeros_like(ss) + 1.0 / (8 + terms)
+    for k in range(terms - 2, -1, -1):
+        acc = acc * ss * (1.0 / (k + 1)) + 1.0 / (k + 9)
+    es_small = jnp.exp(ss)
+    series = [acc]
+    for n in range(8, 0, -1):
+        series.append((es_small - ss * series[-1]) * (1.0 / n))
+    series.reverse()
     sr = jnp.where(small, 2.0 * _SERIES_RADIUS, s)
     e = jnp.exp(sr)
     # One reciprocal, then products only: XLA does not fuse a chain of divides
@@ -198,8 +240,8 @@ def log_vector(x):
 
 
 def exp_params(d):
-    """``exp`` of a ``(7,)`` tangent, as component tuples."""
-    return exp(((d[0], d[1], d[2]), (d[3], d[4], d[5]), d[6]))
+    """``exp`` of ``(..., 7)`` tangents, as component tuples."""
+    return exp(tangent(d))
 
 
 def rotation_matrix(q):
@@ -220,4 +262,4 @@ def normalize(x):
     return tuple(c / n for c in q), t, s
 
 
-del math, jax
+del math

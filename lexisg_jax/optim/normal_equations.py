@@ -44,21 +44,22 @@ class BlockSystem(NamedTuple):
     """``(N,)`` bool."""
 
 
-def _node_sum(blocks: jax.Array, ids: jax.Array, free: jax.Array) -> jax.Array:
-    """Per-node sums of ``blocks`` ``(K, ...)`` over ``ids`` ``(K,)``; zero on fixed nodes.
+def _node_sum(i, j, bi, bj, free: jax.Array) -> jax.Array:
+    """Per-node sums of edge blocks ``bi`` (at nodes ``i``) and ``bj`` (at ``j``); zero on fixed nodes.
 
-    One scatter (the fixed-node mask is applied to the updates, where it fuses).
+    Two in-place scatters into one buffer, the fixed-node mask applied to the
+    ``(N, ...)`` sums: concatenating the ``(E, ...)`` blocks first would copy them.
     """
     n = free.shape[0]
-    f = free.astype(blocks.dtype)[ids].reshape(ids.shape + (1,) * (blocks.ndim - 1))
-    return jax.ops.segment_sum(blocks * f, ids, n)
+    out = jax.ops.segment_sum(bi, i, n)
+    out = out.at[j].add(bj)
+    return out * free.astype(out.dtype).reshape((n,) + (1,) * (out.ndim - 1))
 
 
 def system_from_blocks(i, j, hii, hjj, hij, gi, gj, free) -> BlockSystem:
     """Assemble per-edge Hessian blocks ``(E, b, b)`` and gradient blocks ``(E, b)``."""
-    ids = jnp.concatenate([i, j])
-    diag = _node_sum(jnp.concatenate([hii, hjj]), ids, free)
-    grad = _node_sum(jnp.concatenate([gi, gj]), ids, free)
+    diag = _node_sum(i, j, hii, hjj, free)
+    grad = _node_sum(i, j, gi, gj, free)
     return BlockSystem(i=i, j=j, hii=hii, hjj=hjj, hij=hij, diag=diag, grad=grad, free=free)
 
 

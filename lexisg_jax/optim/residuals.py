@@ -84,31 +84,18 @@ def _relative(ti, tj, z):
     return tij, L.log_vector(L.compose(L.inverse(xz), tij))
 
 
-def _staged(fn, *args):
-    """``vmap(fn)`` over the leading axis, its output materialised in buffers.
+def _relative_batched(ti, tj, z):
+    """``(E, 8)`` parameters of ``T_i^-1 T_j`` and ``(E, 7)`` ``Log(Z^-1 T_i^-1 T_j)``.
 
-    XLA fuses component-wise group arithmetic into loop kernels that write the
-    stacked outputs one component at a time, and each component re-evaluates every
-    shared producer it reads (the moment series of exp/log, the composed
-    rotation): ~3-5x the work per stage, compounding over chained stages (the
-    retraction of 128 rooms took 160 us unstaged, 60 us staged). An
-    ``optimization_barrier`` between stages makes each stage one materialised
-    array.
+    Batched over edge columns, each stage written to a buffer of its own
+    (:func:`lean_sim3.materialise`; fused, the log's series would be re-evaluated
+    per output component).
     """
-    return jax.lax.optimization_barrier(jax.vmap(fn)(*args))
-
-
-def _relative_staged(ti, tj, z):
-    """``(E, 8)`` parameters of ``T_i^-1 T_j`` and ``(E, 7)`` ``Log(Z^-1 T_i^-1 T_j)``."""
-    tij = _staged(
-        lambda a, b: L.to_params(L.compose(L.inverse(L.from_params(a)), L.from_params(b))),
-        ti, tj,
-    )
-    r = _staged(
-        lambda c, t: L.log_vector(L.compose(L.inverse(L.from_params(c)), L.from_params(t))),
-        z, tij,
-    )
-    return tij, r
+    xi, xj, xz = L.from_params(ti), L.from_params(tj), L.from_params(z)
+    tij = L.materialise(L.compose(L.inverse(xi), xj))
+    rho, om, sig = L.log(L.compose(L.inverse(xz), tij))
+    q, t, s = tij
+    return L.stack_rows([*q, *t, s]).T, L.stack_rows([*rho, *om, sig]).T
 
 
 def _ad(r: jax.Array) -> jax.Array:
@@ -203,7 +190,7 @@ def linearize(
 ) -> Linearization:
     """Residuals, Jacobian blocks, robust weights and cost at ``params`` ``(N, 8)``."""
     ti, tj, z, s, valid = safe_edge_inputs(params, graph)
-    tij, r = _relative_staged(ti, tj, z)
+    tij, r = _relative_batched(ti, tj, z)
     e, ja, jb, rho, w = jax.vmap(lambda t, rr, ss: _edge_terms(L.from_params(t), rr, ss, config))(
         tij, r, s
     )
@@ -224,15 +211,17 @@ def graph_cost(params: jax.Array, graph: RoomPoseGraph, config: OptimizerConfig)
 
 
 def retract(params: jax.Array, delta: jax.Array) -> jax.Array:
-    """``T exp(delta)`` per node, ``delta`` ``(N, b)`` (padded to 7 with zeros), normalised."""
+    """``T exp(delta)`` per node, ``delta`` ``(N, b)`` (padded to 7 with zeros), normalised.
+
+    Batched over the node columns, each stage (exp, compose, normalise) written to
+    its own buffer (:func:`lean_sim3.materialise`).
+    """
     nb = delta.shape[-1]
     if nb < 7:
         delta = jnp.concatenate(
             [delta, jnp.zeros(delta.shape[:-1] + (7 - nb,), delta.dtype)], axis=-1
         )
-
-    step = _staged(lambda d: L.to_params(L.exp_params(d)), delta)
-    moved = _staged(
-        lambda p, d: L.to_params(L.compose(L.from_params(p), L.from_params(d))), params, step
-    )
-    return jax.vmap(lambda c: L.to_params(L.normalize(L.from_params(c))))(moved)
+    step = L.materialise(L.exp_params(delta))
+    moved = L.materialise(L.compose(L.from_params(params), step))
+    q, t, s = L.normalize(moved)
+    return L.stack_rows([*q, *t, s]).T

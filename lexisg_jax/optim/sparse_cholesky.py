@@ -254,6 +254,65 @@ def _split_level(cols, rows, members, b: int):
     return out
 
 
+# Compile time grows with the number of distinct kernels (XLA compiles each fusion
+# on its own, ~15-30 ms each; a batched step of factorisation and solves is ~13
+# kernels). Runs of consecutive steps are therefore padded to one shape and scanned:
+# at most this many segments per plan. 24 keeps the largest benchmark programs
+# (44-52 steps) near 12 s of compile for ~1.2-1.5x the unsegmented warm time
+# (parking-garage 0.46 vs 0.41 s); 10 compiled in ~10 s but ran 2.5x slower.
+_MAX_SEGMENTS = 24
+
+
+def _segment_steps(shapes, b: int, max_segments: int = _MAX_SEGMENTS):
+    """Cut the ordered steps ``shapes`` ``[(B, C, R), ...]`` into at most
+    ``max_segments`` runs of consecutive steps, each padded to its run's largest
+    ``(B, C, R)``, with the least padded cost (flops plus the per-step overhead).
+
+    Returns ``[(start, stop, (B, C, R)), ...]``. Plans with no more steps than
+    ``max_segments`` keep one step per segment (nothing is padded).
+    """
+    k = len(shapes)
+    if k <= max_segments:
+        return [(a, a + 1, shapes[a]) for a in range(k)]
+    cost = {}
+    for a in range(k):
+        bm = cm = rm = 0
+        for z in range(a + 1, k + 1):
+            bz, cz, rz = shapes[z - 1]
+            bm, cm, rm = max(bm, bz), max(cm, cz), max(rm, rz)
+            cost[a, z] = ((z - a) * (bm * _front_flops(cm, rm, b) + _STEP_OVERHEAD_FLOPS),
+                          (bm, cm, rm))
+    inf = float("inf")
+    # best[m][z]: least cost of the first z steps in m segments; arg for the cut.
+    best = [[inf] * (k + 1) for _ in range(max_segments + 1)]
+    arg = [[0] * (k + 1) for _ in range(max_segments + 1)]
+    best[0][0] = 0.0
+    for m in range(1, max_segments + 1):
+        for z in range(1, k + 1):
+            for a in range(m - 1, z):
+                c = best[m - 1][a] + cost[a, z][0]
+                if c < best[m][z]:
+                    best[m][z], arg[m][z] = c, a
+    m = min(range(1, max_segments + 1), key=lambda q: best[q][k])
+    cuts, z = [], k
+    while m > 0:
+        a = arg[m][z]
+        cuts.append((a, z, cost[a, z][1]))
+        z, m = a, m - 1
+    return cuts[::-1]
+
+
+def _pad_step(step, shape, zero: int, trash: int, n: int):
+    """Pad one step's index maps ``(g11, g21, upd, cix, rix, pad)`` to ``shape``
+    ``(B, C, R)``: padded fronts and columns read the zero block and get an identity
+    diagonal, padded rows read zeros and write to the trash block."""
+    bsz, cmax, rmax = shape
+    out = _padded_step(bsz, cmax, rmax, zero, trash, n)
+    for dst, src in zip(out, step):
+        dst[tuple(slice(0, d) for d in src.shape)] = src
+    return out
+
+
 @jdc.pytree_dataclass
 class SparsePlan:
     """Index maps of a supernodal Cholesky of one graph structure (a pytree).
@@ -267,6 +326,10 @@ class SparsePlan:
     ``(B, R, C)``, ``(B, R, R)``, ``(B, C)``, ``(B, R)``, ``(B, C)`` in node blocks:
     ``B`` supernodes of at most ``C`` column and ``R`` row nodes, padded. Steps of
     one tree level are independent; a level's steps precede the next level's.
+    Consecutive steps are grouped into *segments* of one padded shape, stacked on a
+    leading step axis ``S`` (``(S, B, C, C)``, ...) and run by one ``lax.scan``, so
+    the compiled program holds one set of kernels per segment, not per step
+    (see :func:`_segment_steps`).
     """
 
     diag_index: jax.Array
@@ -435,13 +498,21 @@ def _finish(raws, n: int, block: int, batched: bool) -> SparsePlan:
         # that compiles once per array shape (~1 s for a plan's ~100 shapes).
         return jax.device_put(onp.ascontiguousarray(onp.stack(xs) if batched else xs[0], dtype))
 
-    levels = tuple(
-        tuple(
-            stack([g[3][k][q] for g in per_graph], onp.int32 if q < 5 else bool)
-            for q in range(6)
+    segments = []
+    for a, z, shape in _segment_steps(shapes, block):
+        per = [
+            [_pad_step(g[3][k], shape, zero, trash, n) for k in range(a, z)] for g in per_graph
+        ]
+        segments.append(
+            tuple(
+                stack(
+                    [onp.stack([st[q] for st in steps]) for steps in per],
+                    onp.int32 if q < 5 else bool,
+                )
+                for q in range(6)
+            )
         )
-        for k in range(len(keys))
-    )
+    levels = tuple(segments)
     return SparsePlan(
         diag_index=stack([g[0] for g in per_graph]),
         edge_index=stack([g[1] for g in per_graph]),
@@ -454,13 +525,22 @@ def _finish(raws, n: int, block: int, batched: bool) -> SparsePlan:
 
 
 def plan_stats(plan: SparsePlan) -> dict:
-    """Number of batched steps, their padded shapes ``(B, C, R)`` in scalars and the
+    """Number of batched steps and of segments (runs of steps of one padded shape,
+    one scan each), each segment's padded step shape ``(B, C, R)`` in scalars and the
     dense flops of one (padded) factorisation. Steps >= tree levels (a level is split
     into at most three steps)."""
     b = plan.block
-    shapes = [(lv[0].shape[-3], lv[0].shape[-1] * b, lv[1].shape[-2] * b) for lv in plan.levels]
-    flops = sum(bs * (c**3 / 3 + r * c * c + r * r * c) for bs, c, r in shapes)
-    return dict(steps=len(shapes), shapes=shapes, flops=flops, store_blocks=plan.store_blocks)
+    shapes, counts = [], []
+    for lv in plan.levels:
+        counts.append(lv[0].shape[-4])
+        shapes.append((lv[0].shape[-3], lv[0].shape[-1] * b, lv[1].shape[-2] * b))
+    flops = sum(
+        s * bs * (c**3 / 3 + r * c * c + r * r * c) for s, (bs, c, r) in zip(counts, shapes)
+    )
+    return dict(
+        steps=sum(counts), segments=len(shapes), steps_per_segment=counts, shapes=shapes,
+        flops=flops, store_blocks=plan.store_blocks,
+    )
 
 
 # --------------------------------------------------------------------------------------
@@ -469,7 +549,8 @@ def plan_stats(plan: SparsePlan) -> dict:
 
 
 class Factor(NamedTuple):
-    """Per level ``(L11, L21)``: ``(B, Cb, Cb)`` lower Cholesky blocks and ``(B, Rb, Cb)``."""
+    """Per segment ``(L11, L21)``: ``(S, B, Cb, Cb)`` lower Cholesky blocks and
+    ``(S, B, Rb, Cb)``, one entry per step of the segment."""
 
     blocks: Tuple[Tuple[jax.Array, jax.Array], ...]
 
@@ -486,6 +567,15 @@ def _to_blocks(dense: jax.Array, b: int) -> jax.Array:
     return jnp.transpose(dense.reshape(bs, pb // b, b, qb // b, b), (0, 1, 3, 2, 4))
 
 
+def _scan(step, carry, xs):
+    """``lax.scan`` of ``step`` over the leading axis of ``xs``; a single step runs
+    unrolled (no loop)."""
+    if jax.tree_util.tree_leaves(xs)[0].shape[0] == 1:
+        carry, y = step(carry, jax.tree_util.tree_map(lambda a: a[0], xs))
+        return carry, jax.tree_util.tree_map(lambda a: a[None], y)
+    return jax.lax.scan(step, carry, xs)
+
+
 def factor(plan: SparsePlan, diag: jax.Array, hij: jax.Array) -> Factor:
     """Cholesky factor of the matrix with diagonal blocks ``diag`` ``(N, b, b)`` and
     edge blocks ``hij`` ``(E, b, b)`` (block ``(i, j)``; ``(j, i)`` is its transpose).
@@ -493,52 +583,72 @@ def factor(plan: SparsePlan, diag: jax.Array, hij: jax.Array) -> Factor:
     Blocks the plan drops (fixed nodes, invalid edges) are ignored.
     """
     b = diag.shape[-1]
-    store = jnp.zeros((plan.store_blocks, b, b), diag.dtype)
-    store = store.at[plan.diag_index].add(diag)
-    store = store.at[plan.edge_index].add(hij)
-    store = store.at[plan.edge_index_t].add(jnp.swapaxes(hij, -1, -2))
-    out = []
-    for g11, g21, upd, _, _, pad in plan.levels:
+    index = jnp.concatenate([plan.diag_index, plan.edge_index, plan.edge_index_t])
+    blocks = jnp.concatenate([diag, hij, jnp.swapaxes(hij, -1, -2)])
+    store = jnp.zeros((plan.store_blocks, b, b), diag.dtype).at[index].add(blocks)
+
+    def step(store, maps):
+        g11, g21, upd, pad = maps
         a11 = _to_dense(store[g11])
         padc = jnp.repeat(pad, b, axis=-1)
         a11 = a11 + padc[..., None] * jnp.eye(a11.shape[-1], dtype=a11.dtype)
         l11 = jax.lax.linalg.cholesky(a11, symmetrize_input=False)
         if g21.shape[-2] == 0:
-            out.append((l11, jnp.zeros(l11.shape[:1] + (0, l11.shape[-1]), l11.dtype)))
-            continue
+            return store, (l11, jnp.zeros(l11.shape[:1] + (0, l11.shape[-1]), l11.dtype))
         a21 = _to_dense(store[g21])
         # L21 = A21 L11^-T
         l21 = jax.lax.linalg.triangular_solve(
             l11, a21, left_side=False, lower=True, transpose_a=True
         )
         u = jnp.einsum("brc,bsc->brs", l21, l21)
-        store = store.at[upd].add(-_to_blocks(u, b))
-        out.append((l11, l21))
+        return store.at[upd].add(-_to_blocks(u, b)), (l11, l21)
+
+    out = []
+    for g11, g21, upd, _, _, pad in plan.levels:
+        store, blocks = _scan(step, store, (g11, g21, upd, pad))
+        out.append(blocks)
     return Factor(tuple(out))
 
 
 def solve(plan: SparsePlan, fac: Factor, rhs: jax.Array) -> jax.Array:
     """Solve ``L L^T x = rhs`` for ``rhs`` ``(N, b)``; rows outside the plan get 0."""
     n, b = rhs.shape
+    # Row ``n`` is the padding slot: padded columns read it and padded rows add to
+    # it, but only zeros (padded rows of L21 and padded columns of L11^-1 are zero),
+    # so it stays zero without being reset.
     w = jnp.concatenate([rhs, jnp.zeros((1, b), rhs.dtype)])
-    ys = []
-    for (l11, l21), (_, _, _, cix, rix, _) in zip(fac.blocks, plan.levels):
-        w = w.at[n].set(0.0)
+
+    def forward(w, xs):
+        l11, l21, cix, rix = xs
         rc = w[cix].reshape(cix.shape[0], -1)
         y = jax.lax.linalg.triangular_solve(l11, rc[..., None], left_side=True, lower=True)[..., 0]
-        ys.append(y)
         if rix.shape[-1]:
             dw = jnp.einsum("brc,bc->br", l21, y).reshape(rix.shape + (b,))
             w = w.at[rix].add(-dw)
-    x = jnp.zeros_like(w)
-    for (l11, l21), (_, _, _, cix, rix, _), y in zip(
-        reversed(fac.blocks), reversed(plan.levels), reversed(ys)
-    ):
+        return w, y
+
+    def backward(x, xs):
+        l11, l21, cix, rix, y = xs
         if rix.shape[-1]:
-            x = x.at[n].set(0.0)
             y = y - jnp.einsum("brc,br->bc", l21, x[rix].reshape(rix.shape[0], -1))
         xc = jax.lax.linalg.triangular_solve(
             l11, y[..., None], left_side=True, lower=True, transpose_a=True
         )[..., 0]
-        x = x.at[cix].set(xc.reshape(cix.shape + (b,)))
+        return x.at[cix].set(xc.reshape(cix.shape + (b,))), None
+
+    ys = []
+    for (l11, l21), (_, _, _, cix, rix, _) in zip(fac.blocks, plan.levels):
+        w, y = _scan(forward, w, (l11, l21, cix, rix))
+        ys.append(y)
+    x = jnp.zeros_like(w)
+    for (l11, l21), (_, _, _, cix, rix, _), y in zip(
+        reversed(fac.blocks), reversed(plan.levels), reversed(ys)
+    ):
+        x, _ = _scan_reverse(backward, x, (l11, l21, cix, rix, y))
     return x[:n]
+
+
+def _scan_reverse(step, carry, xs):
+    if jax.tree_util.tree_leaves(xs)[0].shape[0] == 1:
+        return _scan(step, carry, xs)
+    return jax.lax.scan(step, carry, xs, reverse=True)
