@@ -71,7 +71,8 @@ def _interleaved(graph, config, repeats, reference):
     runs. ``reference`` returns ``(result, seconds)``. Returns the last info, the last
     reference result and the timings common to every row."""
     t0 = time.perf_counter()
-    if config.wants_sparse(graph.node_mask.shape[-1]):
+    batched = graph.node_mask.ndim == 2
+    if (config.for_batch() if batched else config).wants_sparse(graph.node_mask.shape[-1]):
         sparse_plan(graph, config)  # host-side ordering; cached for the timed calls
     t_plan = time.perf_counter() - t0
     t0 = time.perf_counter()

@@ -151,8 +151,13 @@ def test_auto_uses_sparse_above_dense_max_dof_and_batches():
     scaled = jnp.asarray(base.edges.sqrt_info) * 1.5
     other = jdc.replace(other, edges=jdc.replace(other.edges, sqrt_info=scaled))
     graphs = [base, other]
-    cfg = OptimizerConfig(dense_max_dof=64)  # 16 slots x 7 > 64: sparse
+    # 16 slots x 7 > 64: sparse, for single graphs and (with the batch limit lowered
+    # too) for the stacked pair; by default stacked graphs stay dense up to 512.
+    cfg = OptimizerConfig(dense_max_dof=64, batch_dense_max_dof=64)
     assert cfg.wants_sparse(16) and not OptimizerConfig().wants_sparse(16)
+    assert cfg.for_batch().wants_sparse(16)
+    assert not OptimizerConfig(dense_max_dof=64).for_batch().wants_sparse(16)
+    assert OptimizerConfig(dense_max_dof=64).for_batch().wants_sparse(80)
     solo = [optimize(g, cfg)[1] for g in graphs]
     _, info = optimize(stack_graphs(graphs), cfg)
     dense = [optimize(g, OptimizerConfig(linear_solver="cholesky"))[1] for g in graphs]
@@ -195,3 +200,33 @@ def test_plan_cache_reuses_plans():
     graph = random_room_graph(16, seed=9).graph
     cfg = OptimizerConfig(linear_solver="sparse")
     assert sparse_plan(graph, cfg) is sparse_plan(graph, cfg)
+
+
+def test_segments_cover_the_steps_in_order_and_bound_their_shapes():
+    rng = onp.random.default_rng(0)
+    shapes = [tuple(int(v) for v in rng.integers(1, 9, size=3)) for _ in range(30)]
+    for cap in (1, 4, 10, 30, 40):
+        segs = sc._segment_steps(shapes, 7, max_segments=cap)
+        assert 1 <= len(segs) <= min(cap, len(shapes))
+        assert segs[0][0] == 0 and segs[-1][1] == len(shapes)
+        for (a, z, shape), nxt in zip(segs, segs[1:] + [(len(shapes),)]):
+            assert a < z == nxt[0]  # contiguous, in order
+            for k in range(a, z):
+                assert all(p >= q for p, q in zip(shape, shapes[k]))
+        if cap >= len(shapes):
+            assert [s[2] for s in segs] == shapes  # nothing padded
+
+
+def test_segmented_plan_scans_steps_and_still_matches_dense(monkeypatch):
+    # Force few segments so that several steps share one padded, scanned shape.
+    graph = random_room_graph(128, seed=3, loop_closure_fraction=0.3).graph
+    full = sc.plan_stats(sc.plan_sparse(graph, 7))
+    monkeypatch.setattr(sc, "_MAX_SEGMENTS", 3)
+    plan = sc.plan_sparse(graph, 7)
+    stats = sc.plan_stats(plan)
+    assert stats["segments"] <= 3 < full["segments"]
+    assert max(stats["steps_per_segment"]) > 1
+    assert stats["steps"] == full["steps"] and stats["flops"] >= full["flops"]
+    diag, hij, rhs, want = _random_system(graph, 7, seed=3)
+    got = onp.asarray(_solve(plan, diag, hij, rhs))
+    onp.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-10 * onp.abs(want).max())

@@ -154,6 +154,8 @@ def optimize(
     config = OptimizerConfig() if config is None else config
     if validate:
         _validate(graph)
+    if _is_batched(graph):
+        config = config.for_batch()
     n = graph.node_mask.shape[-1]
     if plan is None and config.wants_sparse(n) and not is_traced(graph):
         plan = sparse_plan(graph, config)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import jax
@@ -47,6 +48,11 @@ class OptimizerConfig:
         streaming mapper sets 512 for its 64-slot graphs, whose structure changes
         with every room (a sparse plan per structure would cost host planning and
         new compiled shapes on the stream).
+    batch_dense_max_dof
+        The same limit for stacked graphs (solved under ``jax.vmap``); default 512.
+        There the sparse solver pads every graph's fronts to the batch's largest and
+        its per-graph gathers and scatters are slow on XLA's CPU backend: 256 graphs
+        of 32 rooms took 13.7 ms per graph sparse against 3.1 ms dense.
     cg_max_iterations, cg_tolerance, cg_forcing_max
         Conjugate-gradient limits. Each LM step solves to the relative residual
         ``clip(|g| / |g_0|, cg_tolerance, cg_forcing_max)`` (inexact Newton: loose
@@ -75,6 +81,7 @@ class OptimizerConfig:
     mode: str = "sim3"
     linear_solver: str = "auto"
     dense_max_dof: int = 160
+    batch_dense_max_dof: int = 512
     cg_max_iterations: int = 2000
     cg_tolerance: float = 1e-10
     cg_forcing_max: float = 1e-3
@@ -110,6 +117,14 @@ class OptimizerConfig:
             raise LexisgError("config.robust_scale: must be positive")
         if self.max_iterations < 1:
             raise LexisgError("config.max_iterations: must be at least 1")
+
+    def for_batch(self) -> "OptimizerConfig":
+        """The config stacked graphs are solved with: ``"auto"`` keeps dense solves up
+        to ``max(dense_max_dof, batch_dense_max_dof)`` unknowns."""
+        limit = max(self.dense_max_dof, self.batch_dense_max_dof)
+        if self.linear_solver != "auto" or limit == self.dense_max_dof:
+            return self
+        return dataclasses.replace(self, dense_max_dof=limit)
 
     def wants_sparse(self, num_nodes: int) -> bool:
         """Whether a graph of ``num_nodes`` capacity is solved by sparse Cholesky

@@ -17,7 +17,10 @@ solver is split accordingly:
   processed in at most three batched steps (grouped by front size, to bound the
   padding), each one batched dense Cholesky, triangular solve and update
   ``U = L21 L21^T``, whose entries are scatter-added into the ancestors' panels
-  (right-looking). The triangular solves run over the same levels.
+  (right-looking). The triangular solves run over the same levels. Runs of
+  consecutive steps are padded to one shape and run by one ``lax.scan`` (at most
+  ``_MAX_SEGMENTS`` segments per plan), because compile time grows with the number
+  of distinct kernels in the program.
 
 Cost per factorisation is that of the fill of the nested-dissection order (for a
 walk with loop closures a few dense ``7 k x 7 k`` blocks per level), and the
@@ -263,7 +266,7 @@ def _split_level(cols, rows, members, b: int):
 _MAX_SEGMENTS = 24
 
 
-def _segment_steps(shapes, b: int, max_segments: int = _MAX_SEGMENTS):
+def _segment_steps(shapes, b: int, max_segments: int | None = None):
     """Cut the ordered steps ``shapes`` ``[(B, C, R), ...]`` into at most
     ``max_segments`` runs of consecutive steps, each padded to its run's largest
     ``(B, C, R)``, with the least padded cost (flops plus the per-step overhead).
@@ -271,6 +274,7 @@ def _segment_steps(shapes, b: int, max_segments: int = _MAX_SEGMENTS):
     Returns ``[(start, stop, (B, C, R)), ...]``. Plans with no more steps than
     ``max_segments`` keep one step per segment (nothing is padded).
     """
+    max_segments = _MAX_SEGMENTS if max_segments is None else max_segments
     k = len(shapes)
     if k <= max_segments:
         return [(a, a + 1, shapes[a]) for a in range(k)]
