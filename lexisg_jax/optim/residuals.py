@@ -14,8 +14,9 @@ batched 7x7 products). It is exact to rounding for residuals below ~0.3 (truncat
 ``~2e-8 |ad_r|^10``; whitened-noise-sized residuals are far smaller) and a close
 approximation beyond,
 where it only shapes the LM step, not the optimum of inlier-dominated problems.
-All of it is component-wise arithmetic (:mod:`lean_sim3`) vmapped over edges: no
-autodiff in the solver's inner loop, so compiles are short.
+The group arithmetic is component-wise (:mod:`lean_sim3`), batched over edge
+columns with each stage written to a buffer of its own; the 7x7 blocks are built
+per edge under ``vmap``. No autodiff in the solver's inner loop, so compiles are short.
 
 In SE(3) mode only the rotation-translation part is used: the whitened residual is
 ``S[:6, :6] r[:6]`` and the Jacobian columns of the scale are dropped.
@@ -92,10 +93,10 @@ def _relative_batched(ti, tj, z):
     per output component).
     """
     xi, xj, xz = L.from_params(ti), L.from_params(tj), L.from_params(z)
-    tij = L.materialise(L.compose(L.inverse(xi), xj))
-    rho, om, sig = L.log(L.compose(L.inverse(xz), tij))
-    q, t, s = tij
-    return L.stack_rows([*q, *t, s]).T, L.stack_rows([*rho, *om, sig]).T
+    q, t, s = L.compose(L.inverse(xi), xj)
+    tij = L.stack_rows([*q, *t, s]).T
+    rho, om, sig = L.log(L.compose(L.inverse(xz), L.from_params(tij)))
+    return tij, L.stack_rows([*rho, *om, sig]).T
 
 
 def _ad(r: jax.Array) -> jax.Array:
@@ -151,7 +152,7 @@ def _whiten(s: jax.Array, r: jax.Array, nb: int) -> jax.Array:
 def edge_residuals(params: jax.Array, graph: RoomPoseGraph, nb: int = 7) -> jax.Array:
     """``(E, m)`` whitened residuals ``S Log(Z^-1 T_i^-1 T_j)``; zero on invalid edges."""
     ti, tj, z, s, valid = safe_edge_inputs(params, graph)
-    r = jax.vmap(lambda a, b, c: _relative(a, b, c)[1])(ti, tj, z)
+    r = _relative_batched(ti, tj, z)[1]
     return jnp.where(valid[:, None], _whiten(s, r, nb), 0.0)
 
 
