@@ -34,7 +34,7 @@ from .checks import check_optimizable
 from .config import OptimizeInfo, OptimizerConfig, block_size
 from .implicit import solve_differentiable
 from .residuals import graph_cost
-from .sparse_cholesky import SparsePlan, plan_sparse
+from .sparse_cholesky import SparsePlan, plan_sparse, plan_stats
 
 __all__ = ["optimize", "cost", "sparse_plan"]
 
@@ -54,13 +54,15 @@ def _solve_batch_impl(config: OptimizerConfig, graph: RoomPoseGraph, plan):
     return jax.vmap(lambda g, p: solve_differentiable(config, g, p))(graph, plan)
 
 
-# Programs with a sparse plan hold hundreds of small gather/scatter/copy kernels (a
-# few per factorisation step); XLA's CPU fusion emitters (MLIR) take ~30 ms to
-# compile each, its classic emitters about half that, for the same warm speed on
-# these programs (parking-garage: compile 19 -> 9 s, warm 0.59 -> 0.66 s; 128 rooms:
-# 12 -> 7 s, warm equal). Small dense programs keep the default: there the fusion
-# emitters' code is faster (8 rooms 0.4 vs 0.6 ms) and compiles in ~6 s anyway.
+# Programs with a long sparse plan hold hundreds of small gather/scatter/copy
+# kernels (~13 per factorisation step); XLA's CPU fusion emitters (MLIR) take
+# ~30 ms to compile each, its classic emitters about half that (parking-garage:
+# compile 19 -> 9 s). Their code is 5-25 % slower (median warm solve, same
+# process: 32 rooms 1.06 vs 1.17 ms, 128 rooms 5.36 vs 5.61, 512 rooms 26.8 vs 33.5),
+# so only plans of more than _CLASSIC_EMITTER_STEPS steps (512 rooms, the large
+# g2o files) use them; shorter ones compile in <= 13 s with the default.
 _SPARSE_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+_CLASSIC_EMITTER_STEPS = 16
 
 _solve_one = jax.jit(_solve_one_impl, static_argnums=(0,))
 _solve_batch = jax.jit(_solve_batch_impl, static_argnums=(0,))
@@ -164,7 +166,7 @@ def optimize(
             f"plan: made for {plan.num_nodes} node slots of {plan.block} dof, the graph has "
             f"{n} slots of {block_size(config)} dof"
         )
-    if plan is None:
+    if plan is None or plan_stats(plan)["steps"] <= _CLASSIC_EMITTER_STEPS:
         solve = _solve_batch if _is_batched(graph) else _solve_one
     else:
         solve = _solve_batch_sparse if _is_batched(graph) else _solve_one_sparse
