@@ -66,6 +66,10 @@ def _block(out):
     return jax.block_until_ready(out)
 
 
+_SMALL_CALL_S = 0.01
+_SMALL_CALL_REPEATS = 60
+
+
 def _interleaved(graph, config, repeats, reference):
     """Plan (sparse only), compile once, then interleave ours and ``reference()``'s warm
     runs. ``reference`` returns ``(result, seconds)``. Returns the last info, the last
@@ -80,6 +84,12 @@ def _interleaved(graph, config, repeats, reference):
     t_first = time.perf_counter() - t0
     ours, theirs = [], []
     ref = None
+    # Sub-millisecond calls are at the mercy of the shared VM's jitter: time them
+    # many more times (the median of 5 swung 0.45-0.69 ms at 8 rooms across runs).
+    t0 = time.perf_counter()
+    _block(optimize(graph, config, validate=False))
+    if time.perf_counter() - t0 < _SMALL_CALL_S:
+        repeats = max(repeats, _SMALL_CALL_REPEATS)
     for _ in range(repeats):
         t0 = time.perf_counter()
         _, info = _block(optimize(graph, config, validate=False))

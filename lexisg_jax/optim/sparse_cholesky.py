@@ -261,8 +261,8 @@ def _split_level(cols, rows, members, b: int):
 # on its own, ~15-30 ms each; a batched step of factorisation and solves is ~13
 # kernels). Runs of consecutive steps are therefore padded to one shape and scanned:
 # at most this many segments per plan. 24 keeps the largest benchmark programs
-# (44-52 steps) near 12 s of compile for ~1.2-1.5x the unsegmented warm time
-# (parking-garage 0.46 vs 0.41 s); 10 compiled in ~10 s but ran 2.5x slower.
+# (44-52 steps) near 12 s of compile for 1.1-1.5x the unsegmented warm time
+# (parking-garage 0.46 vs 0.41 s, sphere2500 0.98 vs 0.64 s); 10 ran 2.7x slower.
 _MAX_SEGMENTS = 24
 
 
