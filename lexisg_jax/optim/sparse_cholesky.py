@@ -589,23 +589,30 @@ def factor(plan: SparsePlan, diag: jax.Array, hij: jax.Array) -> Factor:
     b = diag.shape[-1]
     index = jnp.concatenate([plan.diag_index, plan.edge_index, plan.edge_index_t])
     blocks = jnp.concatenate([diag, hij, jnp.swapaxes(hij, -1, -2)])
-    store = jnp.zeros((plan.store_blocks, b, b), diag.dtype).at[index].add(blocks)
+    # Blocks flattened to rows of b*b scalars: with a (blocks, b, b) store XLA chose a
+    # transposed layout for it and every scatter-add of updates became strided.
+    store = jnp.zeros((plan.store_blocks, b * b), diag.dtype)
+    store = store.at[index].add(blocks.reshape(-1, b * b))
+
+    def blocks_of(flat):
+        return flat.reshape(flat.shape[:-1] + (b, b))
 
     def step(store, maps):
         g11, g21, upd, pad = maps
-        a11 = _to_dense(store[g11])
+        a11 = _to_dense(blocks_of(store[g11]))
         padc = jnp.repeat(pad, b, axis=-1)
         a11 = a11 + padc[..., None] * jnp.eye(a11.shape[-1], dtype=a11.dtype)
         l11 = jax.lax.linalg.cholesky(a11, symmetrize_input=False)
         if g21.shape[-2] == 0:
             return store, (l11, jnp.zeros(l11.shape[:1] + (0, l11.shape[-1]), l11.dtype))
-        a21 = _to_dense(store[g21])
+        a21 = _to_dense(blocks_of(store[g21]))
         # L21 = A21 L11^-T
         l21 = jax.lax.linalg.triangular_solve(
             l11, a21, left_side=False, lower=True, transpose_a=True
         )
         u = jnp.einsum("brc,bsc->brs", l21, l21)
-        return store.at[upd].add(-_to_blocks(u, b)), (l11, l21)
+        upd_blocks = -_to_blocks(u, b)
+        return store.at[upd].add(upd_blocks.reshape(upd_blocks.shape[:-2] + (b * b,))), (l11, l21)
 
     out = []
     for g11, g21, upd, _, _, pad in plan.levels:
