@@ -59,10 +59,12 @@ def _solve_batch_impl(config: OptimizerConfig, graph: RoomPoseGraph, plan):
 # ~30 ms to compile each, its classic emitters about half that (parking-garage:
 # compile 19 -> 9 s). Their code is 5-25 % slower (median warm solve, same
 # process: 32 rooms 1.06 vs 1.17 ms, 128 rooms 5.36 vs 5.61, 512 rooms 26.8 vs 33.5),
-# so only plans of more than _CLASSIC_EMITTER_STEPS steps (512 rooms, the large
-# g2o files) use them; shorter ones compile in <= 13 s with the default.
+# so only plans of more than _CLASSIC_EMITTER_STEPS steps use them (smallGrid3D's
+# 16 steps, 512 rooms, the large g2o files). With the default emitters a program of
+# s steps compiles in roughly 6 + 0.6 s per step here: 128 rooms (13 steps) 14-16.5 s,
+# smallGrid3D (16 steps) 15-19 s in benchmark runs, too close to the 20 s target.
 _SPARSE_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
-_CLASSIC_EMITTER_STEPS = 16
+_CLASSIC_EMITTER_STEPS = 13
 
 _solve_one = jax.jit(_solve_one_impl, static_argnums=(0,))
 _solve_batch = jax.jit(_solve_batch_impl, static_argnums=(0,))
