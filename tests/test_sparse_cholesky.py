@@ -230,3 +230,18 @@ def test_segmented_plan_scans_steps_and_still_matches_dense(monkeypatch):
     diag, hij, rhs, want = _random_system(graph, 7, seed=3)
     got = onp.asarray(_solve(plan, diag, hij, rhs))
     onp.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-10 * onp.abs(want).max())
+
+
+@pytest.mark.parametrize("segments", [3, 24])
+def test_factor_solve_in_one_pass_equals_factor_then_solve(monkeypatch, segments):
+    monkeypatch.setattr(sc, "_MAX_SEGMENTS", segments)
+    graph = random_room_graph(64, seed=8, loop_closure_fraction=0.3).graph
+    plan = sc.plan_sparse(graph, 7)
+    diag, hij, rhs, want = _random_system(graph, 7, seed=8)
+    x, fac = jax.jit(sc.factor_solve)(plan, diag, hij, rhs)
+    onp.testing.assert_allclose(onp.asarray(x), want, rtol=1e-9, atol=1e-10 * onp.abs(want).max())
+    # The factor it returns is the factor: solving another right-hand side with it.
+    rhs2 = rhs[::-1] * _free(graph)[:, None]
+    got2 = jax.jit(sc.solve)(plan, fac, rhs2)
+    onp.testing.assert_allclose(
+        onp.asarray(got2), onp.asarray(_solve(plan, diag, hij, rhs2)), rtol=1e-10, atol=1e-12)

@@ -32,8 +32,8 @@ def solve_sparse(plan, system: BlockSystem, damp: jax.Array, rhs: jax.Array) -> 
 
     Fixed nodes (not in the plan) get ``x = 0``, as in the dense solve.
     """
-    fac = sparse_cholesky.factor(plan, diagonal_blocks(system, damp), system.hij)
-    return sparse_cholesky.solve(plan, fac, rhs)
+    x, _ = sparse_cholesky.factor_solve(plan, diagonal_blocks(system, damp), system.hij, rhs)
+    return x
 
 
 def pcg(

@@ -40,7 +40,7 @@ import jax_dataclasses as jdc
 import numpy as onp
 from jax import numpy as jnp
 
-__all__ = ["SparsePlan", "Factor", "plan_sparse", "factor", "solve", "plan_stats"]
+__all__ = ["SparsePlan", "Factor", "plan_sparse", "factor", "solve", "factor_solve", "plan_stats"]
 
 _LEAF_SIZE = 4
 _MAX_CHAIN_MERGE = 12
@@ -580,6 +580,67 @@ def _scan(step, carry, xs):
     return jax.lax.scan(step, carry, xs)
 
 
+def _assemble(plan: SparsePlan, diag: jax.Array, hij: jax.Array) -> jax.Array:
+    b = diag.shape[-1]
+    index = jnp.concatenate([plan.diag_index, plan.edge_index, plan.edge_index_t])
+    blocks = jnp.concatenate([diag, hij, jnp.swapaxes(hij, -1, -2)])
+    # Blocks flattened to rows of b*b scalars: with a (blocks, b, b) store XLA chose a
+    # transposed layout for it and every scatter-add of updates became strided.
+    store = jnp.zeros((plan.store_blocks, b * b), diag.dtype)
+    return store.at[index].add(blocks.reshape(-1, b * b))
+
+
+def _factor_step(store, maps, b: int):
+    """One batched step: ``L11``, ``L21`` of its fronts and the updated store."""
+    g11, g21, upd, pad = maps
+    a11 = _to_dense(store[g11].reshape(g11.shape + (b, b)))
+    padc = jnp.repeat(pad, b, axis=-1)
+    a11 = a11 + padc[..., None] * jnp.eye(a11.shape[-1], dtype=a11.dtype)
+    l11 = jax.lax.linalg.cholesky(a11, symmetrize_input=False)
+    if g21.shape[-2] == 0:
+        return store, l11, jnp.zeros(l11.shape[:1] + (0, l11.shape[-1]), l11.dtype)
+    a21 = _to_dense(store[g21].reshape(g21.shape + (b, b)))
+    # L21 = A21 L11^-T
+    l21 = jax.lax.linalg.triangular_solve(l11, a21, left_side=False, lower=True, transpose_a=True)
+    u = -_to_blocks(jnp.einsum("brc,bsc->brs", l21, l21), b)
+    return store.at[upd].add(u.reshape(u.shape[:-2] + (b * b,))), l11, l21
+
+
+# The working vector of the triangular solves has one row past the nodes, the padding
+# slot: padded columns read it and padded rows add to it, but only zeros (padded rows
+# of L21 and padded columns of L11^-1 are zero), so it stays zero without a reset.
+
+
+def _forward_step(w, l11, l21, cix, rix):
+    """Forward substitution over one step's fronts: ``y = L11^-1 w[cols]``, then
+    ``w[rows] -= L21 y``."""
+    b = w.shape[-1]
+    rc = w[cix].reshape(cix.shape[0], -1)
+    y = jax.lax.linalg.triangular_solve(l11, rc[..., None], left_side=True, lower=True)[..., 0]
+    if rix.shape[-1]:
+        w = w.at[rix].add(-jnp.einsum("brc,bc->br", l21, y).reshape(rix.shape + (b,)))
+    return w, y
+
+
+def _backward(plan: SparsePlan, fac: Factor, ys, x):
+    b = x.shape[-1]
+
+    def step(x, xs):
+        l11, l21, cix, rix, y = xs
+        if rix.shape[-1]:
+            y = y - jnp.einsum("brc,br->bc", l21, x[rix].reshape(rix.shape[0], -1))
+        xc = jax.lax.linalg.triangular_solve(
+            l11, y[..., None], left_side=True, lower=True, transpose_a=True
+        )[..., 0]
+        return x.at[cix].set(xc.reshape(cix.shape + (b,))), None
+
+    for (l11, l21), (_, _, _, cix, rix, _), y in zip(
+        reversed(fac.blocks), reversed(plan.levels), reversed(ys)
+    ):
+        x, _ = _scan_reverse(step, x, (l11, l21, cix, rix, y))
+    return x
+
+
 def factor(plan: SparsePlan, diag: jax.Array, hij: jax.Array) -> Factor:
     """Cholesky factor of the matrix with diagonal blocks ``diag`` ``(N, b, b)`` and
     edge blocks ``hij`` ``(E, b, b)`` (block ``(i, j)``; ``(j, i)`` is its transpose).
@@ -587,33 +648,12 @@ def factor(plan: SparsePlan, diag: jax.Array, hij: jax.Array) -> Factor:
     Blocks the plan drops (fixed nodes, invalid edges) are ignored.
     """
     b = diag.shape[-1]
-    index = jnp.concatenate([plan.diag_index, plan.edge_index, plan.edge_index_t])
-    blocks = jnp.concatenate([diag, hij, jnp.swapaxes(hij, -1, -2)])
-    # Blocks flattened to rows of b*b scalars: with a (blocks, b, b) store XLA chose a
-    # transposed layout for it and every scatter-add of updates became strided.
-    store = jnp.zeros((plan.store_blocks, b * b), diag.dtype)
-    store = store.at[index].add(blocks.reshape(-1, b * b))
-
-    def blocks_of(flat):
-        return flat.reshape(flat.shape[:-1] + (b, b))
 
     def step(store, maps):
-        g11, g21, upd, pad = maps
-        a11 = _to_dense(blocks_of(store[g11]))
-        padc = jnp.repeat(pad, b, axis=-1)
-        a11 = a11 + padc[..., None] * jnp.eye(a11.shape[-1], dtype=a11.dtype)
-        l11 = jax.lax.linalg.cholesky(a11, symmetrize_input=False)
-        if g21.shape[-2] == 0:
-            return store, (l11, jnp.zeros(l11.shape[:1] + (0, l11.shape[-1]), l11.dtype))
-        a21 = _to_dense(blocks_of(store[g21]))
-        # L21 = A21 L11^-T
-        l21 = jax.lax.linalg.triangular_solve(
-            l11, a21, left_side=False, lower=True, transpose_a=True
-        )
-        u = jnp.einsum("brc,bsc->brs", l21, l21)
-        upd_blocks = -_to_blocks(u, b)
-        return store.at[upd].add(upd_blocks.reshape(upd_blocks.shape[:-2] + (b * b,))), (l11, l21)
+        store, l11, l21 = _factor_step(store, maps, b)
+        return store, (l11, l21)
 
+    store = _assemble(plan, diag, hij)
     out = []
     for g11, g21, upd, _, _, pad in plan.levels:
         store, blocks = _scan(step, store, (g11, g21, upd, pad))
@@ -624,39 +664,39 @@ def factor(plan: SparsePlan, diag: jax.Array, hij: jax.Array) -> Factor:
 def solve(plan: SparsePlan, fac: Factor, rhs: jax.Array) -> jax.Array:
     """Solve ``L L^T x = rhs`` for ``rhs`` ``(N, b)``; rows outside the plan get 0."""
     n, b = rhs.shape
-    # Row ``n`` is the padding slot: padded columns read it and padded rows add to
-    # it, but only zeros (padded rows of L21 and padded columns of L11^-1 are zero),
-    # so it stays zero without being reset.
     w = jnp.concatenate([rhs, jnp.zeros((1, b), rhs.dtype)])
 
-    def forward(w, xs):
-        l11, l21, cix, rix = xs
-        rc = w[cix].reshape(cix.shape[0], -1)
-        y = jax.lax.linalg.triangular_solve(l11, rc[..., None], left_side=True, lower=True)[..., 0]
-        if rix.shape[-1]:
-            dw = jnp.einsum("brc,bc->br", l21, y).reshape(rix.shape + (b,))
-            w = w.at[rix].add(-dw)
-        return w, y
-
-    def backward(x, xs):
-        l11, l21, cix, rix, y = xs
-        if rix.shape[-1]:
-            y = y - jnp.einsum("brc,br->bc", l21, x[rix].reshape(rix.shape[0], -1))
-        xc = jax.lax.linalg.triangular_solve(
-            l11, y[..., None], left_side=True, lower=True, transpose_a=True
-        )[..., 0]
-        return x.at[cix].set(xc.reshape(cix.shape + (b,))), None
+    def step(w, xs):
+        return _forward_step(w, *xs)
 
     ys = []
     for (l11, l21), (_, _, _, cix, rix, _) in zip(fac.blocks, plan.levels):
-        w, y = _scan(forward, w, (l11, l21, cix, rix))
+        w, y = _scan(step, w, (l11, l21, cix, rix))
         ys.append(y)
-    x = jnp.zeros_like(w)
-    for (l11, l21), (_, _, _, cix, rix, _), y in zip(
-        reversed(fac.blocks), reversed(plan.levels), reversed(ys)
-    ):
-        x, _ = _scan_reverse(backward, x, (l11, l21, cix, rix, y))
-    return x[:n]
+    return _backward(plan, fac, ys, jnp.zeros_like(w))[:n]
+
+
+def factor_solve(plan: SparsePlan, diag: jax.Array, hij: jax.Array, rhs: jax.Array):
+    """:func:`factor` and :func:`solve` in one pass: the forward substitution runs
+    inside the factorisation's scans (one scan per segment fewer, so fewer kernels
+    to compile and run). Returns ``(x, factor)``."""
+    n, b = rhs.shape
+
+    def step(carry, maps):
+        store, w = carry
+        g11, g21, upd, cix, rix, pad = maps
+        store, l11, l21 = _factor_step(store, (g11, g21, upd, pad), b)
+        w, y = _forward_step(w, l11, l21, cix, rix)
+        return (store, w), (l11, l21, y)
+
+    carry = (_assemble(plan, diag, hij), jnp.concatenate([rhs, jnp.zeros((1, b), rhs.dtype)]))
+    blocks, ys = [], []
+    for maps in plan.levels:
+        carry, (l11, l21, y) = _scan(step, carry, maps)
+        blocks.append((l11, l21))
+        ys.append(y)
+    fac = Factor(tuple(blocks))
+    return _backward(plan, fac, ys, jnp.zeros_like(carry[1]))[:n], fac
 
 
 def _scan_reverse(step, carry, xs):
