@@ -34,7 +34,7 @@ from .checks import check_optimizable
 from .config import OptimizeInfo, OptimizerConfig, block_size
 from .implicit import solve_differentiable
 from .residuals import graph_cost
-from .sparse_cholesky import SparsePlan, plan_sparse, plan_stats
+from .sparse_cholesky import SparsePlan, plan_sparse
 
 __all__ = ["optimize", "cost", "sparse_plan"]
 
@@ -66,14 +66,17 @@ def _solve_batch_impl(config: OptimizerConfig, graph: RoomPoseGraph, plan):
 _SPARSE_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 _CLASSIC_EMITTER_STEPS = 13
 
-_solve_one = jax.jit(_solve_one_impl, static_argnums=(0,))
-_solve_batch = jax.jit(_solve_batch_impl, static_argnums=(0,))
-_solve_one_sparse = jax.jit(
-    _solve_one_impl, static_argnums=(0,), compiler_options=_SPARSE_COMPILER_OPTIONS
-)
-_solve_batch_sparse = jax.jit(
-    _solve_batch_impl, static_argnums=(0,), compiler_options=_SPARSE_COMPILER_OPTIONS
-)
+# (batched, classic emitters) -> compiled entry point
+_SOLVERS = {
+    (batched, classic): jax.jit(
+        _solve_batch_impl if batched else _solve_one_impl,
+        static_argnums=(0,),
+        compiler_options=_SPARSE_COMPILER_OPTIONS if classic else None,
+    )
+    for batched in (False, True)
+    for classic in (False, True)
+}
+_solve_one, _solve_batch = _SOLVERS[False, False], _SOLVERS[True, False]
 
 
 def _structure_key(graph: RoomPoseGraph, block: int) -> bytes:
@@ -168,11 +171,8 @@ def optimize(
             f"plan: made for {plan.num_nodes} node slots of {plan.block} dof, the graph has "
             f"{n} slots of {block_size(config)} dof"
         )
-    if plan is None or plan_stats(plan)["steps"] <= _CLASSIC_EMITTER_STEPS:
-        solve = _solve_batch if _is_batched(graph) else _solve_one
-    else:
-        solve = _solve_batch_sparse if _is_batched(graph) else _solve_one_sparse
-    params, info = solve(config, graph, plan)
+    classic = plan is not None and plan.num_steps > _CLASSIC_EMITTER_STEPS
+    params, info = _SOLVERS[_is_batched(graph), classic](config, graph, plan)
     solved = RoomPoseGraph(
         poses=Sim3(params), node_mask=graph.node_mask, anchor=graph.anchor, edges=graph.edges
     )

@@ -80,15 +80,10 @@ def safe_edge_inputs(params: jax.Array, graph: RoomPoseGraph):
 
 
 def _relative(ti, tj, z):
-    xi, xj, xz = L.from_params(ti), L.from_params(tj), L.from_params(z)
-    tij = L.compose(L.inverse(xi), xj)
-    return tij, L.log_vector(L.compose(L.inverse(xz), tij))
+    """``(..., 8)`` parameters of ``T_i^-1 T_j`` and ``(..., 7)`` ``Log(Z^-1 T_i^-1 T_j)``
+    (one edge, or batched over edge columns).
 
-
-def _relative_batched(ti, tj, z):
-    """``(E, 8)`` parameters of ``T_i^-1 T_j`` and ``(E, 7)`` ``Log(Z^-1 T_i^-1 T_j)``.
-
-    Batched over edge columns, each stage written to a buffer of its own
+    Each stage is written to a buffer of its own
     (:func:`lean_sim3.materialise`; fused, the log's series would be re-evaluated
     per output component).
     """
@@ -152,7 +147,7 @@ def _whiten(s: jax.Array, r: jax.Array, nb: int) -> jax.Array:
 def edge_residuals(params: jax.Array, graph: RoomPoseGraph, nb: int = 7) -> jax.Array:
     """``(E, m)`` whitened residuals ``S Log(Z^-1 T_i^-1 T_j)``; zero on invalid edges."""
     ti, tj, z, s, valid = safe_edge_inputs(params, graph)
-    r = _relative_batched(ti, tj, z)[1]
+    r = _relative(ti, tj, z)[1]
     return jnp.where(valid[:, None], _whiten(s, r, nb), 0.0)
 
 
@@ -163,7 +158,7 @@ def edge_linearization(ti, tj, z, s, config: OptimizerConfig):
     ``0.5 rho``. Not masked: callers pass identity stand-ins for invalid edges.
     """
     tij, r = _relative(ti, tj, z)
-    return _edge_terms(tij, r, s, config)
+    return _edge_terms(L.from_params(tij), r, s, config)
 
 
 def _edge_terms(tij, r, s, config: OptimizerConfig):
@@ -191,7 +186,7 @@ def linearize(
 ) -> Linearization:
     """Residuals, Jacobian blocks, robust weights and cost at ``params`` ``(N, 8)``."""
     ti, tj, z, s, valid = safe_edge_inputs(params, graph)
-    tij, r = _relative_batched(ti, tj, z)
+    tij, r = _relative(ti, tj, z)
     e, ja, jb, rho, w = jax.vmap(lambda t, rr, ss: _edge_terms(L.from_params(t), rr, ss, config))(
         tij, r, s
     )

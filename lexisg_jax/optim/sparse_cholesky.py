@@ -325,8 +325,8 @@ class SparsePlan:
     blocks; supernode ``s`` owns ``(c_s + r_s) * c_s`` of them (its panel, row-major
     in node blocks). Block ``store_blocks - 2`` stays zero (padded reads) and block
     ``store_blocks - 1`` takes dropped writes; node index ``num_nodes`` is the
-    padding of vectors. Per level, ``levels``
-    holds ``(gather11, gather21, update, cols, rows, pad)`` of shapes ``(B, C, C)``,
+    padding of vectors. Each batched step has index maps
+    ``(gather11, gather21, update, cols, rows, pad)`` of shapes ``(B, C, C)``,
     ``(B, R, C)``, ``(B, R, R)``, ``(B, C)``, ``(B, R)``, ``(B, C)`` in node blocks:
     ``B`` supernodes of at most ``C`` column and ``R`` row nodes, padded. Steps of
     one tree level are independent; a level's steps precede the next level's.
@@ -342,10 +342,16 @@ class SparsePlan:
     """``(E,)`` store block of block ``(i, j)`` of each edge (or "nothing")."""
     edge_index_t: jax.Array
     """``(E,)`` store block of block ``(j, i)`` (the transpose), or "nothing"."""
-    levels: Tuple[Tuple[jax.Array, ...], ...]
+    segments: Tuple[Tuple[jax.Array, ...], ...]
+    """Per segment the six index maps of its steps, stacked ``(S, B, ...)``."""
     store_blocks: jdc.Static[int]
     num_nodes: jdc.Static[int]
     block: jdc.Static[int]
+
+    @property
+    def num_steps(self) -> int:
+        """Batched steps over all segments (from the static shapes; no device work)."""
+        return sum(seg[0].shape[-4] for seg in self.segments)
 
 
 def _padded_step(bsz: int, cmax: int, rmax: int, read: int, write: int, n: int):
@@ -478,35 +484,25 @@ def _finish(raws, n: int, block: int, batched: bool) -> SparsePlan:
         (max(r[3][k][0].shape[0] for r in raws if k in r[3]), k[1], k[2]) for k in keys
     ]
 
-    per_graph = []
-    for di, ei, eit, levels, old in raws:
-        def renone(a, to, old=old):
-            return onp.where(onp.asarray(a) >= old, to, a)
-        lv = []
-        for key, (bsz, cmax, rmax) in zip(keys, shapes):
-            g11, g21, upd, cix, rix, pad = _padded_step(bsz, cmax, rmax, zero, trash, n)
-            if key in levels:
-                a11, a21, au, ac, ar, ap = levels[key]
-                b0 = a11.shape[0]
-                g11[:b0] = renone(a11, zero)
-                g21[:b0] = renone(a21, zero)
-                upd[:b0] = renone(au, trash)
-                cix[:b0] = ac
-                rix[:b0] = ar
-                pad[:b0] = ap
-            lv.append((g11, g21, upd, cix, rix, pad))
-        per_graph.append((renone(di, trash), renone(ei, trash), renone(eit, trash), lv))
-
     def stack(xs, dtype=onp.int32):
         # Cast on the host and device_put: ``jnp.asarray`` stages a small jitted copy
         # that compiles once per array shape (~1 s for a plan's ~100 shapes).
         return jax.device_put(onp.ascontiguousarray(onp.stack(xs) if batched else xs[0], dtype))
 
+    def graph_step(raw, k, shape):
+        """Graph ``raw``'s step ``keys[k]`` padded to ``shape``, its "nothing" index
+        (``raw[4]``, the graph's own panel size) renamed to the zero / trash blocks."""
+        if keys[k] not in raw[3]:
+            return _padded_step(*shape, zero, trash, n)
+        old = raw[4]
+        g11, g21, upd, cix, rix, pad = raw[3][keys[k]]
+        step = (onp.where(g11 >= old, zero, g11), onp.where(g21 >= old, zero, g21),
+                onp.where(upd >= old, trash, upd), cix, rix, pad)
+        return _pad_step(step, shape, zero, trash, n)
+
     segments = []
     for a, z, shape in _segment_steps(shapes, block):
-        per = [
-            [_pad_step(g[3][k], shape, zero, trash, n) for k in range(a, z)] for g in per_graph
-        ]
+        per = [[graph_step(raw, k, shape) for k in range(a, z)] for raw in raws]
         segments.append(
             tuple(
                 stack(
@@ -516,12 +512,15 @@ def _finish(raws, n: int, block: int, batched: bool) -> SparsePlan:
                 for q in range(6)
             )
         )
-    levels = tuple(segments)
+
+    def renamed(q):
+        return [onp.where(r[q] >= r[4], trash, r[q]) for r in raws]
+
     return SparsePlan(
-        diag_index=stack([g[0] for g in per_graph]),
-        edge_index=stack([g[1] for g in per_graph]),
-        edge_index_t=stack([g[2] for g in per_graph]),
-        levels=levels,
+        diag_index=stack(renamed(0)),
+        edge_index=stack(renamed(1)),
+        edge_index_t=stack(renamed(2)),
+        segments=tuple(segments),
         store_blocks=size,
         num_nodes=n,
         block=block,
@@ -535,7 +534,7 @@ def plan_stats(plan: SparsePlan) -> dict:
     into at most three steps)."""
     b = plan.block
     shapes, counts = [], []
-    for lv in plan.levels:
+    for lv in plan.segments:
         counts.append(lv[0].shape[-4])
         shapes.append((lv[0].shape[-3], lv[0].shape[-1] * b, lv[1].shape[-2] * b))
     flops = sum(
@@ -571,13 +570,13 @@ def _to_blocks(dense: jax.Array, b: int) -> jax.Array:
     return jnp.transpose(dense.reshape(bs, pb // b, b, qb // b, b), (0, 1, 3, 2, 4))
 
 
-def _scan(step, carry, xs):
+def _scan(step, carry, xs, reverse: bool = False):
     """``lax.scan`` of ``step`` over the leading axis of ``xs``; a single step runs
     unrolled (no loop)."""
     if jax.tree_util.tree_leaves(xs)[0].shape[0] == 1:
         carry, y = step(carry, jax.tree_util.tree_map(lambda a: a[0], xs))
         return carry, jax.tree_util.tree_map(lambda a: a[None], y)
-    return jax.lax.scan(step, carry, xs)
+    return jax.lax.scan(step, carry, xs, reverse=reverse)
 
 
 def _assemble(plan: SparsePlan, diag: jax.Array, hij: jax.Array) -> jax.Array:
@@ -635,9 +634,9 @@ def _backward(plan: SparsePlan, fac: Factor, ys, x):
         return x.at[cix].set(xc.reshape(cix.shape + (b,))), None
 
     for (l11, l21), (_, _, _, cix, rix, _), y in zip(
-        reversed(fac.blocks), reversed(plan.levels), reversed(ys)
+        reversed(fac.blocks), reversed(plan.segments), reversed(ys)
     ):
-        x, _ = _scan_reverse(step, x, (l11, l21, cix, rix, y))
+        x, _ = _scan(step, x, (l11, l21, cix, rix, y), reverse=True)
     return x
 
 
@@ -655,7 +654,7 @@ def factor(plan: SparsePlan, diag: jax.Array, hij: jax.Array) -> Factor:
 
     store = _assemble(plan, diag, hij)
     out = []
-    for g11, g21, upd, _, _, pad in plan.levels:
+    for g11, g21, upd, _, _, pad in plan.segments:
         store, blocks = _scan(step, store, (g11, g21, upd, pad))
         out.append(blocks)
     return Factor(tuple(out))
@@ -670,7 +669,7 @@ def solve(plan: SparsePlan, fac: Factor, rhs: jax.Array) -> jax.Array:
         return _forward_step(w, *xs)
 
     ys = []
-    for (l11, l21), (_, _, _, cix, rix, _) in zip(fac.blocks, plan.levels):
+    for (l11, l21), (_, _, _, cix, rix, _) in zip(fac.blocks, plan.segments):
         w, y = _scan(step, w, (l11, l21, cix, rix))
         ys.append(y)
     return _backward(plan, fac, ys, jnp.zeros_like(w))[:n]
@@ -691,15 +690,9 @@ def factor_solve(plan: SparsePlan, diag: jax.Array, hij: jax.Array, rhs: jax.Arr
 
     carry = (_assemble(plan, diag, hij), jnp.concatenate([rhs, jnp.zeros((1, b), rhs.dtype)]))
     blocks, ys = [], []
-    for maps in plan.levels:
+    for maps in plan.segments:
         carry, (l11, l21, y) = _scan(step, carry, maps)
         blocks.append((l11, l21))
         ys.append(y)
     fac = Factor(tuple(blocks))
     return _backward(plan, fac, ys, jnp.zeros_like(carry[1]))[:n], fac
-
-
-def _scan_reverse(step, carry, xs):
-    if jax.tree_util.tree_leaves(xs)[0].shape[0] == 1:
-        return _scan(step, carry, xs)
-    return jax.lax.scan(step, carry, xs, reverse=True)
