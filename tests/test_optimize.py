@@ -19,7 +19,7 @@ from lexisg_jax.graph import RoomPoseGraph, make_room_graph, pad_graph, stack_gr
 from lexisg_jax.optim import OptimizerConfig, cost, optimize
 from lexisg_jax.optim import api as optim_api
 from lexisg_jax.optim import lean_sim3 as L
-from lexisg_jax.optim.levenberg_marquardt import STATUS_NONFINITE
+from lexisg_jax.optim.levenberg_marquardt import STATUS_NONFINITE, run_lm
 from lexisg_jax.random_graphs import perturb_poses, random_room_graph
 from lexisg_jax.sim3 import Sim3
 
@@ -279,6 +279,25 @@ def test_padding_contributes_nothing_and_leaks_no_nan():
     assert onp.isfinite(float(info.final_cost)) and onp.isfinite(float(info.max_gradient))
 
 
+@pytest.mark.parametrize("n", [8, 40])
+def test_first_linearisation_in_the_loop_takes_the_same_steps(n):
+    """Single graphs linearise at the start inside the LM loop (one copy of the
+    linearisation in the program); batches linearise in ``init``. Same path either way."""
+    g = random_room_graph(n, seed=3, rotation_noise=0.2).graph
+    cfg = OptimizerConfig()
+    plan = optim_api.sparse_plan(g, cfg) if cfg.wants_sparse(n) else None
+    assert (plan is not None) == (n == 40)
+    run = jax.jit(lambda g, p, v: run_lm(g, cfg, p, v), static_argnums=(2,))
+    p_loop, i_loop = run(g, plan, False)
+    p_init, i_init = run(g, plan, True)
+    assert int(i_loop.iterations) == int(i_init.iterations) >= 2
+    assert int(i_loop.accepted_steps) == int(i_init.accepted_steps)
+    assert bool(i_loop.converged) and bool(i_init.converged)
+    assert _rel(i_loop.initial_cost, i_init.initial_cost) < 1e-12
+    assert _rel(i_loop.final_cost, i_init.final_cost) < 1e-10
+    onp.testing.assert_allclose(onp.asarray(p_loop), onp.asarray(p_init), atol=1e-9)
+
+
 def test_one_compile_per_bucket():
     before = optim_api._solve_one._cache_size()
     optimize(_graph(5, 20).graph)
@@ -297,7 +316,9 @@ def test_vmap_over_graphs_of_different_sizes_equals_per_graph_solves():
     for k, g in enumerate(graphs):
         one, info_one = optimize(g)
         assert int(info.iterations[k]) == int(info_one.iterations)
-        assert _rel(info.final_cost[k], info_one.final_cost) < 1e-12
+        # Trees (4 rooms, 3 edges) solve to cost ~1e-27: rounding, compared absolutely.
+        diff = abs(float(info.final_cost[k]) - float(info_one.final_cost))
+        assert diff <= 1e-12 * abs(float(info_one.final_cost)) + 1e-20
         onp.testing.assert_allclose(
             batch.poses.wxyz_xyz_logs[k], one.poses.wxyz_xyz_logs, atol=1e-12
         )

@@ -51,7 +51,7 @@ def _solve_one_impl(config: OptimizerConfig, graph: RoomPoseGraph, plan):
 
 
 def _solve_batch_impl(config: OptimizerConfig, graph: RoomPoseGraph, plan):
-    return jax.vmap(lambda g, p: solve_differentiable(config, g, p))(graph, plan)
+    return jax.vmap(lambda g, p: solve_differentiable(config, g, p, True))(graph, plan)
 
 
 # Programs with a long sparse plan hold hundreds of small gather/scatter/copy

@@ -114,24 +114,25 @@ def _zero_cotangent(x):
     return onp.zeros(x.shape, dtype=jax.dtypes.float0)
 
 
-@partial(jax.custom_vjp, nondiff_argnums=(0,))
+@partial(jax.custom_vjp, nondiff_argnums=(0, 3))
 def solve_differentiable(
-    config: OptimizerConfig, graph: RoomPoseGraph, plan=None
+    config: OptimizerConfig, graph: RoomPoseGraph, plan=None, vmapped: bool = False
 ) -> tuple[jax.Array, OptimizeInfo]:
     """``run_lm`` with an implicit-function-theorem VJP; returns ``(params, info)``.
 
     ``plan`` (a :class:`~lexisg_jax.optim.sparse_cholesky.SparsePlan` or ``None``)
-    selects sparse Cholesky for the forward steps and the backward solve.
+    selects sparse Cholesky for the forward steps and the backward solve;
+    ``vmapped``: the caller maps it over a batch (see :func:`run_lm`).
     """
-    return run_lm(graph, config, plan)
+    return run_lm(graph, config, plan, vmapped)
 
 
-def _fwd(config, graph, plan):
-    params, info = run_lm(graph, config, plan)
+def _fwd(config, graph, plan, vmapped):
+    params, info = run_lm(graph, config, plan, vmapped)
     return (params, info), (params, graph, plan)
 
 
-def _bwd(config, res, cts):
+def _bwd(config, vmapped, res, cts):
     params_star, graph, plan = res
     ct_params = cts[0]
     nb = block_size(config)
