@@ -202,6 +202,55 @@ def test_plan_cache_reuses_plans():
     assert sparse_plan(graph, cfg) is sparse_plan(graph, cfg)
 
 
+def test_plan_cache_by_identity_is_only_for_immutable_arrays():
+    graph = random_room_graph(16, seed=9).graph
+    cfg = OptimizerConfig(linear_solver="sparse")
+    # Same structure in new jax arrays: found by content (hash), the same plan.
+    copy = jax.tree_util.tree_map(lambda x: jnp.array(x, copy=True), graph)
+    assert copy.edges.i is not graph.edges.i
+    assert sparse_plan(copy, cfg) is sparse_plan(graph, cfg)
+    # numpy structure arrays can change in place: the changed structure gets its own plan.
+    i = onp.array(graph.edges.i)
+    j = onp.array(graph.edges.j)
+    host = jdc.replace(graph, edges=jdc.replace(graph.edges, i=i, j=j))
+    before = sparse_plan(host, cfg)
+    assert sparse_plan(host, cfg) is before
+    valid = onp.asarray(graph.edges.valid)
+    k = int(onp.flatnonzero(valid)[-1])
+    pairs = {(int(a), int(b)) for a, b in zip(i[valid], j[valid])}
+    new_j = next(v for v in range(16) if v != i[k] and (int(i[k]), v) not in pairs
+                 and (v, int(i[k])) not in pairs and bool(graph.node_mask[v]))
+    j[k] = new_j  # one edge moved to a pair of rooms not joined before
+    after = sparse_plan(host, cfg)
+    assert after is not before
+    moved = jdc.replace(host, edges=jdc.replace(host.edges, i=jnp.asarray(i), j=jnp.asarray(j)))
+    assert sparse_plan(moved, cfg) is after  # the plan of the structure as it is now
+
+
+def test_optimize_plans_when_only_values_are_traced(monkeypatch):
+    """Under jax.grad of the measurements the structure is concrete: sparse, not CG."""
+    from lexisg_jax.optim import api
+
+    graph = random_room_graph(14, seed=2).graph
+    cfg = OptimizerConfig(dense_max_dof=64)
+    assert cfg.wants_sparse(16)
+    planned = []
+    real = api.sparse_plan
+    monkeypatch.setattr(api, "sparse_plan", lambda g, c=None: planned.append(1) or real(g, c))
+
+    def loss(measured):
+        edges = jdc.replace(graph.edges, measured=Sim3(measured))
+        solved, _ = optimize(jdc.replace(graph, edges=edges), cfg)
+        return jnp.sum(solved.poses.translation() ** 2)
+
+    shape = jax.eval_shape(jax.grad(loss), graph.edges.measured.wxyz_xyz_logs)  # traces only
+    assert shape.shape == graph.edges.measured.wxyz_xyz_logs.shape
+    assert planned  # structure planned on the host although the values were traced
+    planned.clear()
+    jax.eval_shape(lambda g: optimize(g, cfg)[0].poses.wxyz_xyz_logs, graph)
+    assert not planned  # the whole graph traced: no host structure, no plan
+
+
 def test_segments_cover_the_steps_in_order_and_bound_their_shapes():
     rng = onp.random.default_rng(0)
     shapes = [tuple(int(v) for v in rng.integers(1, 9, size=3)) for _ in range(30)]

@@ -20,6 +20,7 @@ the implicit function theorem (:mod:`lexisg_jax.optim.implicit`).
 from __future__ import annotations
 
 import hashlib
+import weakref
 from collections import OrderedDict
 from functools import partial
 
@@ -79,28 +80,63 @@ _SOLVERS = {
 _solve_one, _solve_batch = _SOLVERS[False, False], _SOLVERS[True, False]
 
 
+def _structure_arrays(graph: RoomPoseGraph) -> tuple:
+    return (graph.edges.i, graph.edges.j, graph.edges.valid, graph.node_mask, graph.anchor)
+
+
 def _structure_key(graph: RoomPoseGraph, block: int) -> bytes:
     h = hashlib.blake2b(digest_size=20)
     h.update(bytes([block]))
-    for x in (graph.edges.i, graph.edges.j, graph.edges.valid, graph.node_mask, graph.anchor):
+    for x in _structure_arrays(graph):
         a = onp.asarray(x)
         h.update(str((a.shape, a.dtype.str)).encode())
         h.update(a.tobytes())
     return h.digest()
 
 
+# The last few (structure arrays, block) -> plan lookups by object identity: arrays
+# are immutable, so the very same array objects (a graph solved again, or the graph
+# ``optimize`` returned, which shares the input's edges) have the same structure.
+# Skips copying and hashing the index arrays (~45 us of a ~1 ms 32-room solve;
+# numpy arrays, which can change in place, always go through the hash).
+_IDENTITY_CACHE: "OrderedDict[tuple, tuple]" = OrderedDict()
+
+
+def _identity_lookup(graph: RoomPoseGraph, block: int):
+    arrays = _structure_arrays(graph)
+    key = (block,) + tuple(id(a) for a in arrays)
+    hit = _IDENTITY_CACHE.get(key)
+    if hit is not None and all(r() is a for r, a in zip(hit[0], arrays)):
+        return key, hit[1]
+    return key, None
+
+
+def _identity_store(key: tuple, graph: RoomPoseGraph, plan: SparsePlan) -> None:
+    arrays = _structure_arrays(graph)
+    if not all(isinstance(a, jax.Array) for a in arrays):
+        return  # numpy arrays can change in place: only jax arrays are cached by identity
+    _IDENTITY_CACHE[key] = (tuple(weakref.ref(a) for a in arrays), plan)
+    while len(_IDENTITY_CACHE) > _PLAN_CACHE_SIZE:
+        _IDENTITY_CACHE.popitem(last=False)
+
+
 def sparse_plan(graph: RoomPoseGraph, config: OptimizerConfig | None = None) -> SparsePlan:
     """The sparse-Cholesky plan of ``graph``'s structure (host side, cached).
 
-    :func:`optimize` makes it itself when it can see the graph's values; under a jax
-    transform (``jax.jit``/``jax.vmap``/``jax.grad`` of your own) it cannot, so make
-    the plan once outside and pass it: ``optimize(g, config, plan=sparse_plan(g0,
+    :func:`optimize` makes it itself when it can see the graph's structure (edge
+    indices and validity, node mask, anchor) on the host, which includes transforms
+    that trace only poses, measurements or weights; when the structure itself is
+    traced (the graph is an argument of your ``jax.jit``/``jax.vmap``) it cannot, so
+    make the plan once outside and pass it: ``optimize(g, config, plan=sparse_plan(g0,
     config))`` for any ``g`` with ``g0``'s edges, node mask and anchor (a stacked
     graph gives a stacked plan, for ``vmap``). The structure is ordered by nested
     dissection; see :mod:`lexisg_jax.optim.sparse_cholesky`.
     """
     config = OptimizerConfig() if config is None else config
     nb = block_size(config)
+    ident, plan = _identity_lookup(graph, nb)
+    if plan is not None:
+        return plan
     key = _structure_key(graph, nb)
     plan = _PLAN_CACHE.get(key)
     if plan is None:
@@ -110,6 +146,7 @@ def sparse_plan(graph: RoomPoseGraph, config: OptimizerConfig | None = None) -> 
             _PLAN_CACHE.popitem(last=False)
     else:
         _PLAN_CACHE.move_to_end(key)
+    _identity_store(ident, graph, plan)
     return plan
 
 
@@ -146,9 +183,9 @@ def optimize(
         values are tracers then); pass ``False`` to skip it for inputs already
         checked.
     plan
-        A :func:`sparse_plan` of the graph's structure, to use sparse Cholesky under
-        a jax transform. Outside one, ``optimize`` plans (and caches) by itself when
-        ``config`` asks for sparse solves (``"auto"`` above ``dense_max_dof``).
+        A :func:`sparse_plan` of the graph's structure, to use sparse Cholesky when
+        that structure is traced. Otherwise ``optimize`` plans (and caches) by itself
+        when ``config`` asks for sparse solves (``"auto"`` above ``dense_max_dof``).
 
     Returns
     -------
@@ -164,7 +201,9 @@ def optimize(
     if _is_batched(graph):
         config = config.for_batch()
     n = graph.node_mask.shape[-1]
-    if plan is None and config.wants_sparse(n) and not is_traced(graph):
+    # Planning needs only the structure on the host: under a transform that traces the
+    # poses or measurements but not the edges' indices (e.g. jax.grad) it still works.
+    if plan is None and config.wants_sparse(n) and not is_traced(*_structure_arrays(graph)):
         plan = sparse_plan(graph, config)
     if plan is not None and (plan.num_nodes != n or plan.block != block_size(config)):
         raise LexisgError(

@@ -34,9 +34,8 @@ class OptimizerConfig:
         held at its initial value; residual's scale row ignored).
     linear_solver
         ``"auto"`` (dense Cholesky up to ``dense_max_dof`` unknowns; beyond, sparse
-        supernodal Cholesky when the graph's structure is known on the host, i.e.
-        :func:`~lexisg_jax.optim.optimize` called outside a jax transform or given a
-        ``plan``; else CG), ``"cholesky"`` (dense), ``"sparse"`` (supernodal
+        supernodal Cholesky when the graph's structure (edge indices, masks, anchor)
+        is known on the host, i.e. not traced, or a ``plan`` is given; else CG), ``"cholesky"`` (dense), ``"sparse"`` (supernodal
         Cholesky, :mod:`~lexisg_jax.optim.sparse_cholesky`; CG when no structure is
         available) or ``"cg"`` (preconditioned conjugate gradients, matrix-free over
         the per-edge blocks; see ``cg_preconditioner``).
