@@ -27,14 +27,7 @@ import sys
 import time
 from pathlib import Path
 
-# One core for both solvers, single-threaded XLA: on a shared 2-core VM, XLA's
-# thread pool competing with other processes made warm timings swing 10-100x
-# (same graph, same call); pinned, repeated runs agree to ~10 %. GTSAM runs in this
-# same process, so it is pinned to the same core. LEXISG_BENCH_CPU picks the core.
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
-if hasattr(os, "sched_setaffinity"):
-    _cpus = sorted(os.sched_getaffinity(0))
-    os.sched_setaffinity(0, {int(os.environ.get("LEXISG_BENCH_CPU", _cpus[-1]))})
+import _pinned  # (first: pins the process before jax is imported)
 
 import jax  # noqa: E402
 
@@ -43,9 +36,8 @@ jax.config.update("jax_enable_x64", True)
 import numpy as onp  # noqa: E402
 
 from lexisg_jax.graph import stack_graphs  # noqa: E402
-from lexisg_jax.optim import OptimizerConfig, optimize, sparse_plan  # noqa: E402
+from lexisg_jax.optim import OptimizerConfig, batch_plan, optimize, sparse_plan  # noqa: E402
 from lexisg_jax.optim.checks import check_optimizable  # noqa: E402
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from gtsam_reference import gtsam_solve  # noqa: E402  (test-only helper, needs gtsam)
 from lexisg_jax.random_graphs import random_room_graph  # noqa: E402
 
@@ -77,7 +69,8 @@ def _interleaved(graph, config, repeats, reference):
     t0 = time.perf_counter()
     batched = graph.node_mask.ndim == 2
     if (config.for_batch() if batched else config).wants_sparse(graph.node_mask.shape[-1]):
-        sparse_plan(graph, config)  # host-side ordering; cached for the timed calls
+        # host-side ordering, cached for the timed calls (one plan for a whole stack)
+        (batch_plan if batched else sparse_plan)(graph, config)
     t_plan = time.perf_counter() - t0
     t0 = time.perf_counter()
     _, info = _block(optimize(graph, config, validate=False))
@@ -187,8 +180,7 @@ def main(argv=None) -> int:
     import platform
 
     notes = [
-        f"pinned to CPU {sorted(os.sched_getaffinity(0))} (both solvers), XLA_FLAGS="
-        f"{os.environ.get('XLA_FLAGS', '')!r}",
+        f"{_pinned.description()} (both solvers)",
         f"machine: {platform.processor() or platform.machine()}, nproc {os.cpu_count()}, "
         f"load average at start {os.getloadavg()[0]:.1f}; jax {jax.__version__}, "
         f"backend {jax.default_backend()}"

@@ -33,6 +33,7 @@ _LAZY = {
     "OptimizerConfig": "optim",
     "OptimizeInfo": "optim",
     "sparse_plan": "optim",
+    "batch_plan": "optim",
     "SceneGraph": "scene_graph",
     "StreamingMapper": "mapper",
     "MapperConfig": "mapper",

@@ -17,7 +17,7 @@ import pytest
 from jax import numpy as jnp
 
 from lexisg_jax.graph import stack_graphs
-from lexisg_jax.optim import OptimizerConfig, optimize
+from lexisg_jax.optim import OptimizerConfig, batch_plan, optimize, sparse_plan
 from lexisg_jax.random_graphs import random_room_graph
 from lexisg_jax.sim3 import Sim3
 
@@ -120,14 +120,40 @@ def test_vmapped_gradients_equal_per_graph_gradients():
     weights = jnp.asarray(rng.normal(size=(8, 8)))
     g_batch = _grad(stack_graphs(graphs), weights)
     for k, g in enumerate(graphs):
-        one = _grad(g, weights)
-        for a, b in [
-            (g_batch.edges.measured.wxyz_xyz_logs[k], one.edges.measured.wxyz_xyz_logs),
-            (g_batch.edges.sqrt_info[k], one.edges.sqrt_info),
-            (g_batch.poses.wxyz_xyz_logs[k], one.poses.wxyz_xyz_logs),
-        ]:
-            assert onp.abs(onp.asarray(b)).max() > 0
-            onp.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+        _assert_same_gradients(g_batch, k, _grad(g, weights), rtol=1e-9, atol=1e-12)
+
+
+def _assert_same_gradients(g_batch, k, one, rtol, atol):
+    """Graph ``k``'s gradients in the batched result equal ``one`` (nonzero ones)."""
+    for a, b in [
+        (g_batch.edges.measured.wxyz_xyz_logs[k], one.edges.measured.wxyz_xyz_logs),
+        (g_batch.edges.sqrt_info[k], one.edges.sqrt_info),
+        (g_batch.poses.wxyz_xyz_logs[k], one.poses.wxyz_xyz_logs),
+    ]:
+        assert onp.abs(onp.asarray(b)).max() > 0
+        onp.testing.assert_allclose(a, b, rtol=rtol, atol=atol)
+
+
+@pytest.mark.slow  # compiles the batched sparse backward pass (~30 s)
+def test_vmapped_gradients_with_a_batch_plan_equal_per_graph_gradients():
+    """A stack solved as one block-diagonal sparse system (``batch_plan``): the
+    implicit gradients equal each graph's own, solved alone with its own plan."""
+    graphs = [_graph(n, 60 + n) for n in (4, 6)]
+    stacked = stack_graphs(graphs)
+    cfg = OptimizerConfig(dense_max_dof=0, batch_dense_max_dof=0)  # sparse at 8 slots
+    plan = batch_plan(stacked, cfg)
+    weights = jnp.asarray(onp.random.default_rng(1).normal(size=(8, 8)))
+
+    def objective(graph, weights, plan):
+        solved, _ = optimize(graph, cfg, validate=False, plan=plan)
+        live = graph.node_mask[..., None]
+        return jnp.sum(jnp.where(live, weights * solved.poses.wxyz_xyz_logs, 0.0))
+
+    grad = eqx.filter_jit(eqx.filter_grad(objective))
+    g_batch = grad(stacked, weights, plan)
+    for k, g in enumerate(graphs):
+        _assert_same_gradients(g_batch, k, grad(g, weights, sparse_plan(g, cfg)),
+                               rtol=1e-8, atol=1e-11)
 
 
 def test_gradients_ignore_garbage_in_padded_slots(setup):

@@ -111,6 +111,37 @@ def test_stacked_plan_under_vmap_matches_each_graph():
     onp.testing.assert_allclose(onp.asarray(got), want, rtol=1e-9, atol=1e-10)
 
 
+def test_batch_plan_solves_the_stack_as_one_block_diagonal_system():
+    from lexisg_jax.optim.linear_solvers import solve_sparse
+    from lexisg_jax.optim.normal_equations import BlockSystem
+
+    graphs = [random_room_graph(n, seed=s, node_capacity=32, edge_capacity=64).graph
+              for n, s in [(9, 0), (20, 1), (32, 2)]]
+    stacked = stack_graphs(graphs)
+    bp = sc.plan_batch(stacked, 7)
+    assert (bp.num_graphs, bp.num_nodes, bp.block) == (3, 32, 7)
+    systems = [_random_system(g, 7, seed=k) for k, g in enumerate(graphs)]
+    diag, hij, rhs, want = (onp.stack(x) for x in zip(*systems))
+    free = onp.stack([_free(g) for g in graphs])
+    zeros = onp.zeros_like(hij)
+    system = BlockSystem(
+        i=stacked.edges.i, j=stacked.edges.j, hii=zeros, hjj=zeros, hij=jnp.asarray(hij),
+        diag=jnp.asarray(diag * free[..., None, None]), grad=jnp.asarray(rhs),
+        free=jnp.asarray(free),
+    )
+    damp = jnp.zeros(rhs.shape)
+    solve = jax.jit(jax.vmap(lambda s, d, r: solve_sparse(bp, s, d, r)))
+    got = solve(system, damp, jnp.asarray(rhs))
+    onp.testing.assert_allclose(onp.asarray(got), want, rtol=1e-9, atol=1e-10)
+    # Not the planned batch: a clear error while tracing, not a wrong answer.
+    two = jax.tree_util.tree_map(lambda x: x[:2], (system, damp, jnp.asarray(rhs)))
+    with pytest.raises(ValueError, match="BatchPlan of 3 graphs"):
+        jax.vmap(lambda s, d, r: solve_sparse(bp, s, d, r))(*two)
+    # One graph without vmap: NaN (the LM step rejects it), never a silent answer.
+    one = jax.tree_util.tree_map(lambda x: x[0], (system, damp, jnp.asarray(rhs)))
+    assert onp.isnan(onp.asarray(solve_sparse(bp, *one))).all()
+
+
 def test_indefinite_matrix_gives_nan_not_an_exception():
     graph = random_room_graph(12, seed=0).graph
     plan = sc.plan_sparse(graph, 7)
@@ -186,6 +217,22 @@ def test_gradients_through_sparse_solve_match_dense():
     g_dense = jax.grad(lambda m: loss(m, OptimizerConfig(linear_solver="cholesky")))(measured)
     assert float(jnp.max(jnp.abs(g_dense))) > 1e-3
     onp.testing.assert_allclose(onp.asarray(g_sparse), onp.asarray(g_dense), atol=1e-7)
+
+
+def test_batch_plan_under_your_own_vmap_equals_the_stacked_solve():
+    from lexisg_jax.optim import batch_plan
+
+    graphs = [random_room_graph(n, seed=40 + n, node_capacity=8, edge_capacity=16).graph
+              for n in (5, 8, 7)]
+    stacked = stack_graphs(graphs)
+    cfg = OptimizerConfig(dense_max_dof=0, batch_dense_max_dof=0)  # sparse at 8 slots
+    bp = batch_plan(stacked, cfg)
+    assert batch_plan(stacked, cfg) is bp  # cached
+    _, info = optimize(stacked, cfg)  # plans by itself: the same batch plan
+    mine = jax.jit(jax.vmap(lambda g: optimize(g, cfg, validate=False, plan=bp)[1].final_cost))
+    cost = mine(stacked)
+    assert bool(info.converged.all())
+    onp.testing.assert_allclose(onp.asarray(cost), onp.asarray(info.final_cost), rtol=1e-10)
 
 
 def test_plan_for_another_shape_is_refused():

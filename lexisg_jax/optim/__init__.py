@@ -4,8 +4,8 @@
 :mod:`lexisg_jax.optim.api`.
 """
 
-from .api import cost, optimize, sparse_plan
+from .api import batch_plan, cost, optimize, sparse_plan
 from .config import OptimizeInfo, OptimizerConfig
 from .levenberg_marquardt import ManifoldLevenbergMarquardt
 
-__all__ = ["ManifoldLevenbergMarquardt", "OptimizeInfo", "OptimizerConfig", "cost", "optimize", "sparse_plan"]
+__all__ = ["ManifoldLevenbergMarquardt", "OptimizeInfo", "OptimizerConfig", "cost", "optimize", "sparse_plan", "batch_plan"]

@@ -35,9 +35,9 @@ from .checks import check_optimizable
 from .config import OptimizeInfo, OptimizerConfig, block_size
 from .implicit import solve_differentiable
 from .residuals import graph_cost
-from .sparse_cholesky import SparsePlan, plan_sparse
+from .sparse_cholesky import BatchPlan, SparsePlan, plan_batch, plan_sparse
 
-__all__ = ["optimize", "cost", "sparse_plan"]
+__all__ = ["optimize", "cost", "sparse_plan", "batch_plan"]
 
 _PLAN_CACHE: "OrderedDict[bytes, SparsePlan]" = OrderedDict()
 _PLAN_CACHE_SIZE = 16
@@ -52,7 +52,12 @@ def _solve_one_impl(config: OptimizerConfig, graph: RoomPoseGraph, plan):
 
 
 def _solve_batch_impl(config: OptimizerConfig, graph: RoomPoseGraph, plan):
-    return jax.vmap(lambda g, p: solve_differentiable(config, g, p, True))(graph, plan)
+    # A BatchPlan covers the whole stack and stays unbatched; a stacked SparsePlan
+    # is mapped with the graphs.
+    axes = None if isinstance(plan, BatchPlan) else 0
+    return jax.vmap(
+        lambda g, p: solve_differentiable(config, g, p, True), in_axes=(0, axes)
+    )(graph, plan)
 
 
 # Programs with a long sparse plan hold hundreds of small gather/scatter/copy
@@ -137,17 +142,35 @@ def sparse_plan(graph: RoomPoseGraph, config: OptimizerConfig | None = None) -> 
     ident, plan = _identity_lookup(graph, nb)
     if plan is not None:
         return plan
-    key = _structure_key(graph, nb)
+    plan = _cached(_structure_key(graph, nb), lambda: plan_sparse(graph, nb))
+    _identity_store(ident, graph, plan)
+    return plan
+
+
+def _cached(key: bytes, make):
+    """``_PLAN_CACHE[key]``, made by ``make()`` if absent (least recently used out)."""
     plan = _PLAN_CACHE.get(key)
     if plan is None:
-        plan = plan_sparse(graph, nb)
+        plan = make()
         _PLAN_CACHE[key] = plan
         while len(_PLAN_CACHE) > _PLAN_CACHE_SIZE:
             _PLAN_CACHE.popitem(last=False)
     else:
         _PLAN_CACHE.move_to_end(key)
-    _identity_store(ident, graph, plan)
     return plan
+
+
+def batch_plan(graph: RoomPoseGraph, config: OptimizerConfig | None = None) -> BatchPlan:
+    """One sparse-Cholesky plan for a *stacked* graph solved as one block-diagonal
+    system (host side, cached): what :func:`optimize` uses for stacked graphs above
+    ``batch_dense_max_dof``. Under a ``jax.vmap`` of your own over the graphs, pass it
+    unbatched (``in_axes=None``): ``jax.vmap(lambda g: optimize(g, config,
+    plan=bp))(stacked)`` with ``bp = batch_plan(stacked, config)``; the vmapped batch
+    must be exactly the planned graphs, in that order.
+    """
+    config = OptimizerConfig() if config is None else config
+    nb = block_size(config)
+    return _cached(b"batch" + _structure_key(graph, nb), lambda: plan_batch(graph, nb))
 
 
 def _validate(graph: RoomPoseGraph) -> None:
@@ -204,7 +227,7 @@ def optimize(
     # Planning needs only the structure on the host: under a transform that traces the
     # poses or measurements but not the edges' indices (e.g. jax.grad) it still works.
     if plan is None and config.wants_sparse(n) and not is_traced(*_structure_arrays(graph)):
-        plan = sparse_plan(graph, config)
+        plan = batch_plan(graph, config) if _is_batched(graph) else sparse_plan(graph, config)
     if plan is not None and (plan.num_nodes != n or plan.block != block_size(config)):
         raise LexisgError(
             f"plan: made for {plan.num_nodes} node slots of {plan.block} dof, the graph has "

@@ -48,10 +48,13 @@ class OptimizerConfig:
         with every room (a sparse plan per structure would cost host planning and
         new compiled shapes on the stream).
     batch_dense_max_dof
-        The same limit for stacked graphs (solved under ``jax.vmap``); default 512.
-        There the sparse solver pads every graph's fronts to the batch's largest and
-        its per-graph gathers and scatters are slow on XLA's CPU backend: 256 graphs
-        of 32 rooms took 13.7 ms per graph sparse against 3.1 ms dense.
+        The same limit for stacked graphs (solved under ``jax.vmap``), default 160.
+        Above it the whole stack is factorised as one block-diagonal system
+        (:func:`~lexisg_jax.optim.batch_plan`; every graph a separate tree of one
+        elimination forest). 256 graphs on the development CPU, per graph: 8 rooms
+        (56 unknowns) dense 0.16 ms, block-diagonal sparse 0.18; 16 rooms (112)
+        0.70 vs 0.80; 32 rooms (224) 2.73 vs 1.70. (A stacked per-graph plan under
+        ``vmap`` was far slower: 13.7 ms per graph at 32 rooms.)
     cg_max_iterations, cg_tolerance, cg_forcing_max
         Conjugate-gradient limits. Each LM step solves to the relative residual
         ``clip(|g| / |g_0|, cg_tolerance, cg_forcing_max)`` (inexact Newton: loose
@@ -80,7 +83,7 @@ class OptimizerConfig:
     mode: str = "sim3"
     linear_solver: str = "auto"
     dense_max_dof: int = 160
-    batch_dense_max_dof: int = 512
+    batch_dense_max_dof: int = 160
     cg_max_iterations: int = 2000
     cg_tolerance: float = 1e-10
     cg_forcing_max: float = 1e-3
@@ -119,8 +122,8 @@ class OptimizerConfig:
 
     def for_batch(self) -> "OptimizerConfig":
         """The config stacked graphs are solved with: ``"auto"`` keeps dense solves up
-        to ``max(dense_max_dof, batch_dense_max_dof)`` unknowns."""
-        limit = max(self.dense_max_dof, self.batch_dense_max_dof)
+        to ``batch_dense_max_dof`` unknowns."""
+        limit = self.batch_dense_max_dof
         if self.linear_solver != "auto" or limit == self.dense_max_dof:
             return self
         return dataclasses.replace(self, dense_max_dof=limit)

@@ -33,7 +33,7 @@ from jax import numpy as jnp
 from ..graph import RoomPoseGraph
 from .config import OptimizeInfo, OptimizerConfig, block_size
 from .linear_solvers import solve_cg, solve_dense, solve_sparse
-from .sparse_cholesky import SparsePlan
+from .sparse_cholesky import BatchPlan, SparsePlan
 from .normal_equations import BlockSystem, build_system, damping_diagonal, matvec
 from .residuals import edge_residuals, linearize, retract
 
@@ -268,7 +268,8 @@ def run_lm(
         config=config,
         rtol=config.relative_tolerance,
         atol=config.absolute_tolerance,
-        linearise_in_first_step=not vmapped,
+        # A batch plan means a vmap too (and under vmap the cond would broadcast it).
+        linearise_in_first_step=not (vmapped or isinstance(plan, BatchPlan)),
     )
     y0 = sanitize(graph)
     nb = 6 if config.mode == "se3" else 7

@@ -30,10 +30,46 @@ def solve_dense(system: BlockSystem, damp: jax.Array, rhs: jax.Array) -> jax.Arr
 def solve_sparse(plan, system: BlockSystem, damp: jax.Array, rhs: jax.Array) -> jax.Array:
     """Solve ``(H + diag(damp)) x = rhs`` by supernodal Cholesky on ``plan``'s structure.
 
-    Fixed nodes (not in the plan) get ``x = 0``, as in the dense solve.
+    Fixed nodes (not in the plan) get ``x = 0``, as in the dense solve. With a
+    :class:`~lexisg_jax.optim.sparse_cholesky.BatchPlan` this must run under
+    ``jax.vmap`` over the plan's graphs (:func:`_solve_in_batch`).
     """
+    if isinstance(plan, sparse_cholesky.BatchPlan):
+        return _solve_in_batch(plan, system, damp, rhs)
     x, _ = sparse_cholesky.factor_solve(plan, diagonal_blocks(system, damp), system.hij, rhs)
     return x
+
+
+@jax.custom_batching.custom_vmap
+def _solve_in_batch(plan, system: BlockSystem, damp: jax.Array, rhs: jax.Array) -> jax.Array:
+    """One graph's solve with a batch plan: only meaningful under ``vmap`` (the rule
+    below factorises the whole batch at once). Called for one graph it returns NaN,
+    which the LM step rejects, rather than a wrong answer."""
+    return jnp.full_like(rhs, jnp.nan)
+
+
+@_solve_in_batch.def_vmap
+def _solve_in_batch_rule(axis_size, in_batched, plan, system, damp, rhs):
+    plan_batched = any(jax.tree_util.tree_leaves(in_batched[0]))
+    if plan_batched or axis_size != plan.num_graphs:
+        raise ValueError(
+            f"plan: a BatchPlan of {plan.num_graphs} graphs is used unbatched inside "
+            f"jax.vmap over exactly those graphs (got a batch of {axis_size}"
+            f"{', with the plan batched' if plan_batched else ''})"
+        )
+
+    def full(x, batched):
+        return x if batched else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x))
+
+    system, damp, rhs = jax.tree_util.tree_map(
+        full, (system, damp, rhs), tuple(in_batched[1:])
+    )
+    b = rhs.shape[-1]
+    diag = jax.vmap(diagonal_blocks)(system, damp)
+    x, _ = sparse_cholesky.factor_solve(
+        plan.plan, diag.reshape(-1, b, b), system.hij.reshape(-1, b, b), rhs.reshape(-1, b)
+    )
+    return x.reshape(rhs.shape), True
 
 
 def pcg(

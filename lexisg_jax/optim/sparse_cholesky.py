@@ -40,7 +40,10 @@ import jax_dataclasses as jdc
 import numpy as onp
 from jax import numpy as jnp
 
-__all__ = ["SparsePlan", "Factor", "plan_sparse", "factor", "solve", "factor_solve", "plan_stats"]
+__all__ = [
+    "SparsePlan", "BatchPlan", "Factor", "plan_sparse", "plan_batch", "factor", "solve",
+    "factor_solve", "plan_stats",
+]
 
 _LEAF_SIZE = 4
 _MAX_CHAIN_MERGE = 12
@@ -472,6 +475,50 @@ def plan_sparse(graph, block: int) -> SparsePlan:
         free = mask[k] & (onp.arange(mask.shape[1]) != int(anchor[k]))
         raws.append(_plan_arrays(i[k], j[k], valid[k], free, block))
     return _finish(raws, mask.shape[1], block, batched)
+
+
+@jdc.pytree_dataclass
+class BatchPlan:
+    """One plan for a stack of ``num_graphs`` graphs factorised as one block-diagonal
+    system (a pytree; used unbatched inside ``jax.vmap`` over the graphs).
+
+    Under ``vmap`` every graph's blocks are laid side by side (graph ``g``'s node
+    ``k`` is node ``g N + k``) and factorised in one pass: each graph is a separate
+    tree of the elimination forest, so a level's fronts of *all* graphs form one
+    batched step. A stacked :class:`SparsePlan` instead pads every graph's steps to
+    the largest and gathers per graph, which XLA's CPU backend runs slowly.
+    """
+
+    plan: SparsePlan
+    """The plan of the ``num_graphs * N``-node block-diagonal structure."""
+    num_graphs: jdc.Static[int]
+
+    @property
+    def num_steps(self) -> int:
+        return self.plan.num_steps
+
+    @property
+    def num_nodes(self) -> int:
+        """Node slots per graph."""
+        return self.plan.num_nodes // self.num_graphs
+
+    @property
+    def block(self) -> int:
+        return self.plan.block
+
+
+def plan_batch(graph, block: int) -> BatchPlan:
+    """:class:`BatchPlan` of a concrete stacked graph (leading batch axis)."""
+    i, j, valid, mask, anchor = _graph_structure(graph)
+    if mask.ndim != 2:
+        raise ValueError("plan_batch: expected a stacked graph (leading batch axis)")
+    g, n = mask.shape
+    off = (onp.arange(g) * n)[:, None]
+    free = mask & (onp.arange(n)[None, :] != anchor.reshape(g, 1))
+    raw = _plan_arrays(
+        (i + off).reshape(-1), (j + off).reshape(-1), valid.reshape(-1), free.reshape(-1), block
+    )
+    return BatchPlan(plan=_finish([raw], g * n, block, batched=False), num_graphs=g)
 
 
 def _finish(raws, n: int, block: int, batched: bool) -> SparsePlan:

@@ -1,0 +1,170 @@
+"""Where the time of a room pose-graph solve goes, against issue 3's speed targets.
+
+Run from the repository root:
+
+    .venv/bin/python benchmarks/pose_graph_budget.py
+
+For the inputs whose speed target is not met (room graphs of 8, 32 and 128 rooms:
+ours <= 1.0 x GTSAM; a batch of 256 graphs of 32 rooms: ours <= 0.5 x GTSAM per
+graph) it times on one pinned core (as ``benchmarks/pose_graph.py``):
+
+* GTSAM's whole LM solve (``LevenbergMarquardtOptimizer``, default parameters);
+* our whole solve, ``optimize(graph, validate=False)``;
+* the two pieces every LM iteration is made of, each compiled on its own: one
+  linearisation (residuals, Jacobian blocks, normal-equation blocks,
+  ``levenberg_marquardt._system``) and one damped linear solve (the solver ``auto``
+  picks for that input: dense Cholesky, or the sparse supernodal Cholesky with the
+  input's plan), vmapped for the batch;
+* an empty compiled call on the same arguments (the dispatch floor).
+
+Every one of them is timed hot: run 20 times back to back (2 for the batch), the
+five taking turns over 5 rounds; medians. (Cold, interleaved one call each, every
+piece costs more, e.g. one 8-room linearisation 0.20 ms instead of 0.07, and
+GTSAM too; the ratios in ``benchmarks/pose_graph.py``, which interleaves one call
+of each, are therefore higher than the hot ones here.)
+
+A solve of ``k`` iterations runs ``k + 1`` linearisations and ``k`` linear solves, so
+``(k + 1) (lin - empty) + k (solve - empty) + empty`` ("pieces", last two columns:
+in ms and divided by the target time) estimates what they take of a solve. It is an
+estimate, not a bound: a piece compiled alone also writes its outputs to fresh
+buffers, which inside the loop it need not, so at 8 rooms the pieces add up to more
+than the whole solve. Where pieces / target is far above 1 (the batch), the
+linearisations and solves themselves, not step control or bookkeeping, are what
+would have to get faster.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+import _pinned  # (first: pins the process before jax is imported)
+
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+
+from jax import numpy as jnp  # noqa: E402
+
+from lexisg_jax.graph import stack_graphs  # noqa: E402
+from lexisg_jax.optim import OptimizerConfig, batch_plan, optimize, sparse_plan  # noqa: E402
+from lexisg_jax.optim.levenberg_marquardt import _system, sanitize  # noqa: E402
+from lexisg_jax.optim.linear_solvers import solve_dense, solve_sparse  # noqa: E402
+from lexisg_jax.optim.normal_equations import damping_diagonal  # noqa: E402
+from lexisg_jax.random_graphs import random_room_graph  # noqa: E402
+
+from gtsam_reference import gtsam_solve  # noqa: E402  (test-only helper, needs gtsam)
+
+
+def _pieces(graph, config, batched: bool):
+    """Compiled one-linearisation, one-solve and empty calls on ``graph``."""
+    cfg = config.for_batch() if batched else config
+    n = graph.node_mask.shape[-1]
+    plan = None
+    if cfg.wants_sparse(n):
+        plan = batch_plan(graph, cfg) if batched else sparse_plan(graph, cfg)
+
+    def lin(g):
+        return _system(sanitize(g), g, cfg)
+
+    def solve(system, p):
+        damp = cfg.lambda_initial * damping_diagonal(system, cfg.diagonal_damping)
+        if p is not None:
+            return solve_sparse(p, system, damp, -system.grad)
+        return solve_dense(system, damp, -system.grad)
+
+    def empty(g):
+        return g.poses.wxyz_xyz_logs[..., 0, 0] + 1.0
+
+    if batched:
+        lin, empty = jax.vmap(lin), jax.vmap(empty)
+        solve = jax.vmap(solve, in_axes=(0, None))  # no plan, or one for the whole stack
+    lin, solve, empty = jax.jit(lin), jax.jit(solve), jax.jit(empty)
+    _, system = jax.block_until_ready(lin(graph))
+    jax.block_until_ready(solve(system, plan))
+    jax.block_until_ready(empty(graph))
+    return (
+        ("lin", lambda: lin(graph)),
+        ("solve", lambda: solve(system, plan)),
+        ("empty", lambda: empty(graph)),
+    ), ("sparse" if plan is not None else "dense")
+
+
+def _measure(name, graph, graphs, rounds, inner, target_factor, config):
+    batched = graphs is not None
+    pieces, solver = _pieces(graph, config, batched)
+    _, info = jax.block_until_ready(optimize(graph, config, validate=False))
+
+    def ours():
+        return optimize(graph, config, validate=False)
+
+    def gtsam():
+        if batched:
+            rs = [gtsam_solve(g) for g in graphs]
+            return sum(r.seconds for r in rs), max(r.iterations for r in rs)
+        r = gtsam_solve(graph)
+        return r.seconds, r.iterations
+
+    def timed(fn):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        return time.perf_counter() - t0
+
+    # Each piece runs `inner` times back to back (hot caches, as inside the LM loop,
+    # and as GTSAM's own repeated solves), the pieces taking turns over `rounds`.
+    t = {k: [] for k in ("gtsam", "ours", "lin", "solve", "empty")}
+    g_iters = 0
+    for _ in range(rounds):
+        for _ in range(inner):
+            seconds, g_iters = gtsam()
+            t["gtsam"].append(seconds)
+        for key, fn in (("ours", ours),) + pieces:
+            t[key].extend(timed(fn) for _ in range(inner))
+    per = len(graphs) if batched else 1
+    med = {k: 1e3 * statistics.median(v) / per for k, v in t.items()}
+    k = int(jnp.max(info.iterations))
+    e = med["empty"]
+    parts = (k + 1) * max(med["lin"] - e, 0.0) + k * max(med["solve"] - e, 0.0) + e
+    target = target_factor * med["gtsam"]
+    return (
+        f"| {name} | {solver} | {g_iters} | {k} | {med['gtsam']:.3f} | {target:.3f} "
+        f"| {med['ours']:.3f} | {med['lin']:.3f} | {med['solve']:.3f} | {e:.3f} "
+        f"| {parts:.3f} | {parts / target:.2f} |"
+    )
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--batch", type=int, default=256)
+    args = parser.parse_args(argv)
+    config = OptimizerConfig()
+    print(
+        "| input | our solver | GTSAM iters | our iters | GTSAM ms | target ms "
+        "| ours ms | 1 linearisation ms | 1 linear solve ms | empty call ms "
+        "| pieces alone ms | pieces / target |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for n in (8, 32, 128):
+        g = random_room_graph(n, seed=0).graph
+        print(_measure(f"Sim(3) rooms {n}", g, None, args.rounds, 20, 1.0, config), flush=True)
+    graphs = [random_room_graph(32, seed=1000 + k).graph for k in range(args.batch)]
+    print(
+        _measure(
+            f"batch {args.batch} x 32 rooms, per graph", stack_graphs(graphs), graphs,
+            args.rounds, 2, 0.5, config,
+        ),
+        flush=True,
+    )
+    print()
+    print(
+        f"- {_pinned.description()}, jax {jax.__version__}, float64; "
+        f"load average at the end {os.getloadavg()[0]:.1f}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
