@@ -240,6 +240,9 @@ def test_unvalidated_nan_reports_status_instead_of_silent_nan():
     _, info = optimize(g, validate=False)
     assert not bool(info.converged)
     assert int(info.status) == STATUS_NONFINITE
+    # The report says so too: no zero cost that looks like a perfect solve.
+    assert not onp.isfinite(float(info.final_cost))
+    assert not onp.isfinite(float(info.initial_cost))
 
 
 # --- masks, compiles, batching --------------------------------------------------------

@@ -133,6 +133,12 @@ def test_batch_plan_solves_the_stack_as_one_block_diagonal_system():
     solve = jax.jit(jax.vmap(lambda s, d, r: solve_sparse(bp, s, d, r)))
     got = solve(system, damp, jnp.asarray(rhs))
     onp.testing.assert_allclose(onp.asarray(got), want, rtol=1e-9, atol=1e-10)
+    # A failed graph (indefinite: negated diagonal) spoils only itself, not the others
+    # (they share the factorisation's padding slots).
+    bad = system._replace(diag=system.diag.at[1].multiply(-1.0))
+    got = onp.asarray(solve(bad, damp, jnp.asarray(rhs)))
+    assert not onp.isfinite(got[1]).all()
+    onp.testing.assert_allclose(got[[0, 2]], want[[0, 2]], rtol=1e-9, atol=1e-10)
     # Not the planned batch: a clear error while tracing, not a wrong answer.
     two = jax.tree_util.tree_map(lambda x: x[:2], (system, damp, jnp.asarray(rhs)))
     with pytest.raises(ValueError, match="BatchPlan of 3 graphs"):
@@ -233,6 +239,14 @@ def test_batch_plan_under_your_own_vmap_equals_the_stacked_solve():
     cost = mine(stacked)
     assert bool(info.converged.all())
     onp.testing.assert_allclose(onp.asarray(cost), onp.asarray(info.final_cost), rtol=1e-10)
+    # A batch plan with one graph, or with another stack, is refused at the edge.
+    with pytest.raises(LexisgError, match="BatchPlan made for a stack of 3 graphs, given one"):
+        optimize(graphs[0], cfg, plan=bp)
+    with pytest.raises(LexisgError, match="given a stack of 2"):
+        optimize(stack_graphs(graphs[:2]), cfg, plan=bp)
+    # A stack whose structure is traced cannot be planned: it stays dense (not CG).
+    assert OptimizerConfig().for_batch().wants_sparse(32)
+    assert OptimizerConfig().for_batch(plannable=False).uses_dense(32)
 
 
 def test_plan_for_another_shape_is_refused():

@@ -112,6 +112,7 @@ def _identity_lookup(graph: RoomPoseGraph, block: int):
     key = (block,) + tuple(id(a) for a in arrays)
     hit = _IDENTITY_CACHE.get(key)
     if hit is not None and all(r() is a for r, a in zip(hit[0], arrays)):
+        _IDENTITY_CACHE.move_to_end(key)
         return key, hit[1]
     return key, None
 
@@ -188,7 +189,7 @@ def optimize(
     config: OptimizerConfig | None = None,
     *,
     validate: bool = True,
-    plan: SparsePlan | None = None,
+    plan: SparsePlan | BatchPlan | None = None,
 ) -> tuple[RoomPoseGraph, OptimizeInfo]:
     """Solve the room pose graph by Levenberg-Marquardt; return ``(graph, info)``.
 
@@ -206,9 +207,12 @@ def optimize(
         values are tracers then); pass ``False`` to skip it for inputs already
         checked.
     plan
-        A :func:`sparse_plan` of the graph's structure, to use sparse Cholesky when
-        that structure is traced. Otherwise ``optimize`` plans (and caches) by itself
-        when ``config`` asks for sparse solves (``"auto"`` above ``dense_max_dof``).
+        A :func:`sparse_plan` of the graph's structure (or a :func:`batch_plan` of a
+        stack), to use sparse Cholesky when that structure is traced. Otherwise
+        ``optimize`` plans (and caches) by itself when ``config`` asks for sparse
+        solves (``"auto"`` above ``dense_max_dof``, or ``batch_dense_max_dof`` for a
+        stack). A batch plan given with one graph or another stack size is a
+        :class:`~lexisg_jax.errors.LexisgError`.
 
     Returns
     -------
@@ -221,20 +225,29 @@ def optimize(
     config = OptimizerConfig() if config is None else config
     if validate:
         _validate(graph)
-    if _is_batched(graph):
-        config = config.for_batch()
+    batched = _is_batched(graph)
+    structure_known = not is_traced(*_structure_arrays(graph))
+    if isinstance(plan, BatchPlan) and not is_traced(graph):
+        stack = graph.node_mask.shape[0] if batched else 1
+        if not batched or plan.num_graphs != stack:
+            raise LexisgError(
+                f"plan: a BatchPlan made for a stack of {plan.num_graphs} graphs, given "
+                + (f"a stack of {stack}" if batched else "one graph (use sparse_plan)")
+            )
+    if batched:
+        config = config.for_batch(plannable=plan is not None or structure_known)
     n = graph.node_mask.shape[-1]
     # Planning needs only the structure on the host: under a transform that traces the
     # poses or measurements but not the edges' indices (e.g. jax.grad) it still works.
-    if plan is None and config.wants_sparse(n) and not is_traced(*_structure_arrays(graph)):
-        plan = batch_plan(graph, config) if _is_batched(graph) else sparse_plan(graph, config)
+    if plan is None and config.wants_sparse(n) and structure_known:
+        plan = batch_plan(graph, config) if batched else sparse_plan(graph, config)
     if plan is not None and (plan.num_nodes != n or plan.block != block_size(config)):
         raise LexisgError(
             f"plan: made for {plan.num_nodes} node slots of {plan.block} dof, the graph has "
             f"{n} slots of {block_size(config)} dof"
         )
     classic = plan is not None and plan.num_steps > _CLASSIC_EMITTER_STEPS
-    params, info = _SOLVERS[_is_batched(graph), classic](config, graph, plan)
+    params, info = _SOLVERS[batched, classic](config, graph, plan)
     solved = RoomPoseGraph(
         poses=Sim3(params), node_mask=graph.node_mask, anchor=graph.anchor, edges=graph.edges
     )

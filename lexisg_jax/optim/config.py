@@ -54,7 +54,9 @@ class OptimizerConfig:
         elimination forest). 256 graphs on the development CPU, per graph: 8 rooms
         (56 unknowns) dense 0.16 ms, block-diagonal sparse 0.18; 16 rooms (112)
         0.70 vs 0.80; 32 rooms (224) 2.73 vs 1.70. (A stacked per-graph plan under
-        ``vmap`` was far slower: 13.7 ms per graph at 32 rooms.)
+        ``vmap`` was far slower: 13.7 ms per graph at 32 rooms.) A stack whose
+        structure is traced cannot be planned and stays dense up to at least 512
+        unknowns (:meth:`for_batch`).
     cg_max_iterations, cg_tolerance, cg_forcing_max
         Conjugate-gradient limits. Each LM step solves to the relative residual
         ``clip(|g| / |g_0|, cg_tolerance, cg_forcing_max)`` (inexact Newton: loose
@@ -120,10 +122,12 @@ class OptimizerConfig:
         if self.max_iterations < 1:
             raise LexisgError("config.max_iterations: must be at least 1")
 
-    def for_batch(self) -> "OptimizerConfig":
+    def for_batch(self, plannable: bool = True) -> "OptimizerConfig":
         """The config stacked graphs are solved with: ``"auto"`` keeps dense solves up
-        to ``batch_dense_max_dof`` unknowns."""
-        limit = self.batch_dense_max_dof
+        to ``batch_dense_max_dof`` unknowns, or, when the stack's structure is traced
+        (``plannable`` false: no batch plan, the alternative is CG), up to at least
+        512 (256 graphs of 32 rooms, vmapped: dense 3.1 ms per graph, CG 15.7)."""
+        limit = self.batch_dense_max_dof if plannable else max(self.batch_dense_max_dof, 512)
         if self.linear_solver != "auto" or limit == self.dense_max_dof:
             return self
         return dataclasses.replace(self, dense_max_dof=limit)

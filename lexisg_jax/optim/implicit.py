@@ -120,8 +120,10 @@ def solve_differentiable(
 ) -> tuple[jax.Array, OptimizeInfo]:
     """``run_lm`` with an implicit-function-theorem VJP; returns ``(params, info)``.
 
-    ``plan`` (a :class:`~lexisg_jax.optim.sparse_cholesky.SparsePlan` or ``None``)
-    selects sparse Cholesky for the forward steps and the backward solve;
+    ``plan`` (a :class:`~lexisg_jax.optim.sparse_cholesky.SparsePlan`, a
+    :class:`~lexisg_jax.optim.sparse_cholesky.BatchPlan` under ``vmap`` over its
+    graphs, or ``None``) selects sparse Cholesky for the forward steps and the
+    backward solve;
     ``vmapped``: the caller maps it over a batch (see :func:`run_lm`).
     """
     return run_lm(graph, config, plan, vmapped)

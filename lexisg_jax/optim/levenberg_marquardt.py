@@ -135,11 +135,18 @@ class ManifoldLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         cfg = self.config
         dt = y.dtype
         if self.linearise_in_first_step:
-            # Placeholders of the right shapes; the first step linearises at ``y``.
+            # Placeholders of the right shapes; the first step linearises at ``y``. Cost
+            # and gradient are NaN: if no step runs (optimistix stops before the first
+            # on a non-finite ``y``) the report says non-finite, not a zero cost.
             cost, system = jax.tree_util.tree_map(
-                lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(lambda p, g: _system(p, g, cfg), y, graph)
+                lambda s: jnp.zeros(s.shape, s.dtype),
+                jax.eval_shape(lambda p, g: _system(p, g, cfg), y, graph),
             )
-            system = system._replace(i=graph.edges.i, j=graph.edges.j, free=free_nodes(graph))
+            system = system._replace(
+                i=graph.edges.i, j=graph.edges.j, free=free_nodes(graph),
+                grad=jnp.full_like(system.grad, jnp.nan),
+            )
+            cost = jnp.full_like(cost, jnp.nan)
             return _fresh_state(cost, system, cfg, dt, ready=False)
         return _fresh_state(*_system(y, graph, cfg), cfg, dt, ready=True)
 
@@ -251,15 +258,17 @@ def sanitize(graph: RoomPoseGraph) -> jax.Array:
 def run_lm(
     graph: RoomPoseGraph,
     config: OptimizerConfig,
-    plan: SparsePlan | None = None,
+    plan: SparsePlan | BatchPlan | None = None,
     vmapped: bool = False,
 ) -> tuple[jax.Array, OptimizeInfo]:
     """Run the solver through ``optimistix.least_squares`` (traceable, never raises).
 
     With a :class:`~lexisg_jax.optim.sparse_cholesky.SparsePlan` of the graph's
     structure, every step is solved by sparse supernodal Cholesky; without one, by
-    dense Cholesky or CG as ``config`` says. ``vmapped``: the caller maps this over
-    a batch (then ``init`` linearises, see
+    dense Cholesky or CG as ``config`` says; with a
+    :class:`~lexisg_jax.optim.sparse_cholesky.BatchPlan` (only under ``vmap`` over its
+    graphs) the whole stack is one block-diagonal sparse solve. ``vmapped`` (or a batch
+    plan): the caller maps this over a batch, so ``init`` linearises (see
     :attr:`ManifoldLevenbergMarquardt.linearise_in_first_step`).
 
     Returns the solved ``(N, 8)`` parameters (padded rows as given) and the info.

@@ -67,7 +67,8 @@ def _solve_in_batch_rule(axis_size, in_batched, plan, system, damp, rhs):
     b = rhs.shape[-1]
     diag = jax.vmap(diagonal_blocks)(system, damp)
     x, _ = sparse_cholesky.factor_solve(
-        plan.plan, diag.reshape(-1, b, b), system.hij.reshape(-1, b, b), rhs.reshape(-1, b)
+        plan.plan, diag.reshape(-1, b, b), system.hij.reshape(-1, b, b), rhs.reshape(-1, b),
+        isolate=True,  # one graph's failed front must not reach the others
     )
     return x.reshape(rhs.shape), True
 

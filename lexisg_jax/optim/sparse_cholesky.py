@@ -391,15 +391,31 @@ def _plan_arrays(i, j, valid, free, block: int):
         colpos[sn.cols] = onp.arange(len(sn.cols))
     offsets = onp.asarray(offsets, int)
     ncols = onp.asarray([len(sn.cols) for sn in supers], int)
-    rowpos = onp.full((len(supers), n), -1)
-    for s, sn in enumerate(supers):
-        rowpos[s, sn.cols + sn.rows] = onp.arange(len(sn.cols) + len(sn.rows))
+    # Position of node u in the rows (C_s then R_s) of panel s, as sorted keys
+    # s * n + u: memory linear in the panels (a dense (supernodes, n) table is quadratic
+    # in n, 4.7 GB for a batch plan of 1024 x 32 rooms).
+    row_keys = onp.concatenate(
+        [s * n + onp.asarray(sn.cols + sn.rows, onp.int64) for s, sn in enumerate(supers)]
+        + [onp.zeros(0, onp.int64)]
+    )
+    row_vals = onp.concatenate(
+        [onp.arange(len(sn.cols) + len(sn.rows)) for sn in supers] + [onp.zeros(0, int)]
+    )
+    srt = onp.argsort(row_keys, kind="stable")
+    row_keys, row_vals = row_keys[srt], row_vals[srt]
     none = size
+
+    def rowpos(t, row_nodes):
+        q = onp.asarray(t, onp.int64) * n + row_nodes
+        at = onp.minimum(onp.searchsorted(row_keys, q), max(row_keys.size - 1, 0))
+        if row_keys.size == 0:
+            return onp.full(onp.shape(q), -1)
+        return onp.where(row_keys[at] == q, row_vals[at], -1)
 
     def where(row_nodes, col_nodes):
         """Store block of ``(row, col)`` in the panel owning ``col`` (or ``none``)."""
         t = owner[col_nodes]
-        rp = rowpos[t, row_nodes]
+        rp = rowpos(t, row_nodes)
         idx = offsets[t] + rp * ncols[t] + colpos[col_nodes]
         return onp.where(rp >= 0, idx, none)
 
@@ -657,18 +673,22 @@ def _factor_step(store, maps, b: int):
 # of L21 and padded columns of L11^-1 are zero), so it stays zero without a reset.
 
 
-def _forward_step(w, l11, l21, cix, rix):
+def _forward_step(w, l11, l21, cix, rix, isolate: bool = False):
     """Forward substitution over one step's fronts: ``y = L11^-1 w[cols]``, then
-    ``w[rows] -= L21 y``."""
+    ``w[rows] -= L21 y``. ``isolate``: zero the shared padding slot afterwards (it only
+    receives zeros from finite fronts, but ``0 * NaN`` from a failed one, which would
+    reach every front that reads padding: other graphs, under a batch plan)."""
     b = w.shape[-1]
     rc = w[cix].reshape(cix.shape[0], -1)
     y = jax.lax.linalg.triangular_solve(l11, rc[..., None], left_side=True, lower=True)[..., 0]
     if rix.shape[-1]:
         w = w.at[rix].add(-jnp.einsum("brc,bc->br", l21, y).reshape(rix.shape + (b,)))
+    if isolate:
+        w = w.at[-1].set(0.0)
     return w, y
 
 
-def _backward(plan: SparsePlan, fac: Factor, ys, x):
+def _backward(plan: SparsePlan, fac: Factor, ys, x, isolate: bool = False):
     b = x.shape[-1]
 
     def step(x, xs):
@@ -678,7 +698,8 @@ def _backward(plan: SparsePlan, fac: Factor, ys, x):
         xc = jax.lax.linalg.triangular_solve(
             l11, y[..., None], left_side=True, lower=True, transpose_a=True
         )[..., 0]
-        return x.at[cix].set(xc.reshape(cix.shape + (b,))), None
+        x = x.at[cix].set(xc.reshape(cix.shape + (b,)))
+        return (x.at[-1].set(0.0) if isolate else x), None
 
     for (l11, l21), (_, _, _, cix, rix, _), y in zip(
         reversed(fac.blocks), reversed(plan.segments), reversed(ys)
@@ -722,17 +743,22 @@ def solve(plan: SparsePlan, fac: Factor, rhs: jax.Array) -> jax.Array:
     return _backward(plan, fac, ys, jnp.zeros_like(w))[:n]
 
 
-def factor_solve(plan: SparsePlan, diag: jax.Array, hij: jax.Array, rhs: jax.Array):
+def factor_solve(
+    plan: SparsePlan, diag: jax.Array, hij: jax.Array, rhs: jax.Array, isolate: bool = False
+):
     """:func:`factor` and :func:`solve` in one pass: the forward substitution runs
     inside the factorisation's scans (one scan per segment fewer, so fewer kernels
-    to compile and run). Returns ``(x, factor)``."""
+    to compile and run). Returns ``(x, factor)``. ``isolate``: a failed (indefinite or
+    non-finite) front spoils only its own tree of the elimination forest, not the
+    others through the shared padding slot (needed when the trees are different
+    graphs, :class:`BatchPlan`)."""
     n, b = rhs.shape
 
     def step(carry, maps):
         store, w = carry
         g11, g21, upd, cix, rix, pad = maps
         store, l11, l21 = _factor_step(store, (g11, g21, upd, pad), b)
-        w, y = _forward_step(w, l11, l21, cix, rix)
+        w, y = _forward_step(w, l11, l21, cix, rix, isolate)
         return (store, w), (l11, l21, y)
 
     carry = (_assemble(plan, diag, hij), jnp.concatenate([rhs, jnp.zeros((1, b), rhs.dtype)]))
@@ -742,4 +768,4 @@ def factor_solve(plan: SparsePlan, diag: jax.Array, hij: jax.Array, rhs: jax.Arr
         blocks.append((l11, l21))
         ys.append(y)
     fac = Factor(tuple(blocks))
-    return _backward(plan, fac, ys, jnp.zeros_like(carry[1]))[:n], fac
+    return _backward(plan, fac, ys, jnp.zeros_like(carry[1]), isolate)[:n], fac
