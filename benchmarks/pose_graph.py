@@ -36,7 +36,8 @@ jax.config.update("jax_enable_x64", True)
 import numpy as onp  # noqa: E402
 
 from lexisg_jax.graph import stack_graphs  # noqa: E402
-from lexisg_jax.optim import OptimizerConfig, batch_plan, optimize, sparse_plan  # noqa: E402
+from lexisg_jax.optim import OptimizerConfig, optimize  # noqa: E402
+from lexisg_jax.optim.api import _auto_plan  # noqa: E402
 from lexisg_jax.optim.checks import check_optimizable  # noqa: E402
 from gtsam_reference import gtsam_solve  # noqa: E402  (test-only helper, needs gtsam)
 from lexisg_jax.random_graphs import random_room_graph  # noqa: E402
@@ -67,10 +68,7 @@ def _interleaved(graph, config, repeats, reference):
     runs. ``reference`` returns ``(result, seconds)``. Returns the last info, the last
     reference result and the timings common to every row."""
     t0 = time.perf_counter()
-    batched = graph.node_mask.ndim == 2
-    if (config.for_batch() if batched else config).wants_sparse(graph.node_mask.shape[-1]):
-        # host-side ordering, cached for the timed calls (one plan for a whole stack)
-        (batch_plan if batched else sparse_plan)(graph, config)
+    _auto_plan(graph, config)  # the plan optimize will use (host side), cached
     t_plan = time.perf_counter() - t0
     t0 = time.perf_counter()
     _, info = _block(optimize(graph, config, validate=False))

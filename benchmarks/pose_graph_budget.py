@@ -49,7 +49,8 @@ jax.config.update("jax_enable_x64", True)
 from jax import numpy as jnp  # noqa: E402
 
 from lexisg_jax.graph import stack_graphs  # noqa: E402
-from lexisg_jax.optim import OptimizerConfig, batch_plan, optimize, sparse_plan  # noqa: E402
+from lexisg_jax.optim import OptimizerConfig, optimize  # noqa: E402
+from lexisg_jax.optim.api import _auto_plan  # noqa: E402
 from lexisg_jax.optim.levenberg_marquardt import _system, sanitize  # noqa: E402
 from lexisg_jax.optim.linear_solvers import solve_dense, solve_sparse  # noqa: E402
 from lexisg_jax.optim.normal_equations import damping_diagonal  # noqa: E402
@@ -60,11 +61,7 @@ from gtsam_reference import gtsam_solve  # noqa: E402  (test-only helper, needs 
 
 def _pieces(graph, config, batched: bool):
     """Compiled one-linearisation, one-solve and empty calls on ``graph``."""
-    cfg = config.for_batch() if batched else config
-    n = graph.node_mask.shape[-1]
-    plan = None
-    if cfg.wants_sparse(n):
-        plan = batch_plan(graph, cfg) if batched else sparse_plan(graph, cfg)
+    cfg, plan = _auto_plan(graph, config)  # what optimize solves with
 
     def lin(g):
         return _system(sanitize(g), g, cfg)

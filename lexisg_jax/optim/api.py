@@ -170,8 +170,24 @@ def batch_plan(graph: RoomPoseGraph, config: OptimizerConfig | None = None) -> B
     must be exactly the planned graphs, in that order.
     """
     config = OptimizerConfig() if config is None else config
+    if not _is_batched(graph):
+        raise LexisgError("graph: batch_plan needs a stacked graph (use sparse_plan for one)")
     nb = block_size(config)
     return _cached(b"batch" + _structure_key(graph, nb), lambda: plan_batch(graph, nb))
+
+
+def _auto_plan(graph: RoomPoseGraph, config: OptimizerConfig, plan=None):
+    """The config and plan :func:`optimize` solves ``graph`` with: the batch config for
+    a stack, and (if none is given) the plan ``"auto"`` asks for, made when the
+    structure is on the host. Planning needs only the structure: under a transform
+    that traces poses or measurements but not the edges' indices (``jax.grad``) it works."""
+    batched = _is_batched(graph)
+    structure_known = not is_traced(*_structure_arrays(graph))
+    if batched:
+        config = config.for_batch(plannable=plan is not None or structure_known)
+    if plan is None and structure_known and config.wants_sparse(graph.node_mask.shape[-1]):
+        plan = batch_plan(graph, config) if batched else sparse_plan(graph, config)
+    return config, plan
 
 
 def _validate(graph: RoomPoseGraph) -> None:
@@ -226,7 +242,6 @@ def optimize(
     if validate:
         _validate(graph)
     batched = _is_batched(graph)
-    structure_known = not is_traced(*_structure_arrays(graph))
     if isinstance(plan, BatchPlan) and not is_traced(graph):
         stack = graph.node_mask.shape[0] if batched else 1
         if not batched or plan.num_graphs != stack:
@@ -234,13 +249,8 @@ def optimize(
                 f"plan: a BatchPlan made for a stack of {plan.num_graphs} graphs, given "
                 + (f"a stack of {stack}" if batched else "one graph (use sparse_plan)")
             )
-    if batched:
-        config = config.for_batch(plannable=plan is not None or structure_known)
+    config, plan = _auto_plan(graph, config, plan)
     n = graph.node_mask.shape[-1]
-    # Planning needs only the structure on the host: under a transform that traces the
-    # poses or measurements but not the edges' indices (e.g. jax.grad) it still works.
-    if plan is None and config.wants_sparse(n) and structure_known:
-        plan = batch_plan(graph, config) if batched else sparse_plan(graph, config)
     if plan is not None and (plan.num_nodes != n or plan.block != block_size(config)):
         raise LexisgError(
             f"plan: made for {plan.num_nodes} node slots of {plan.block} dof, the graph has "

@@ -69,7 +69,9 @@ class LMState(NamedTuple):
 
 
 def _fresh_state(cost, system: BlockSystem, cfg: OptimizerConfig, dt, ready: bool) -> LMState:
-    """State right after linearising at the initial poses (or placeholders: ``ready=False``)."""
+    """State right after linearising at the initial poses; with ``ready=False``, the
+    state ``init`` starts from when the first step does that linearisation (``cost`` and
+    ``system.grad`` NaN, see ``init``)."""
     mg = jnp.max(jnp.abs(system.grad))
     nonfinite = ~(jnp.isfinite(cost) & jnp.isfinite(mg))
     conv = mg <= cfg.gradient_tolerance
@@ -161,9 +163,7 @@ class ManifoldLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         # Inexact Newton for CG: relative tolerance ~ |g| / |g0| (Eisenstat-Walker
         # style forcing), between cfg.cg_tolerance and cfg.cg_forcing_max.
         tol = jnp.clip(
-            state.max_grad / jnp.where(ready, state.initial_max_grad, 1.0),
-            cfg.cg_tolerance,
-            cfg.cg_forcing_max,
+            state.max_grad / state.initial_max_grad, cfg.cg_tolerance, cfg.cg_forcing_max
         )
         solve = lambda: _solve(system, damp, rhs, cfg, tol, plan)  # noqa: E731
         if self.linearise_in_first_step:  # no solve before the first linearisation
@@ -287,7 +287,7 @@ def run_lm(
         solver,
         y0,
         args=(graph, plan),
-        max_steps=config.max_iterations + 2,  # + the first linearisation, + the stop
+        max_steps=config.max_iterations + 1,  # + the first step (single graphs: linearise only)
         throw=False,
         adjoint=optx.RecursiveCheckpointAdjoint(),
     )

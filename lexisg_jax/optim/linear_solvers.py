@@ -13,6 +13,7 @@ from typing import Callable
 import jax
 from jax import numpy as jnp
 
+from ..errors import LexisgError
 from . import sparse_cholesky
 from .normal_equations import BlockSystem, dense_matrix, diagonal_blocks, matvec
 
@@ -52,7 +53,7 @@ def _solve_in_batch(plan, system: BlockSystem, damp: jax.Array, rhs: jax.Array) 
 def _solve_in_batch_rule(axis_size, in_batched, plan, system, damp, rhs):
     plan_batched = any(jax.tree_util.tree_leaves(in_batched[0]))
     if plan_batched or axis_size != plan.num_graphs:
-        raise ValueError(
+        raise LexisgError(
             f"plan: a BatchPlan of {plan.num_graphs} graphs is used unbatched inside "
             f"jax.vmap over exactly those graphs (got a batch of {axis_size}"
             f"{', with the plan batched' if plan_batched else ''})"

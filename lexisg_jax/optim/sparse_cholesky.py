@@ -40,6 +40,8 @@ import jax_dataclasses as jdc
 import numpy as onp
 from jax import numpy as jnp
 
+from ..errors import field_error
+
 __all__ = [
     "SparsePlan", "BatchPlan", "Factor", "plan_sparse", "plan_batch", "factor", "solve",
     "factor_solve", "plan_stats",
@@ -394,22 +396,19 @@ def _plan_arrays(i, j, valid, free, block: int):
     # Position of node u in the rows (C_s then R_s) of panel s, as sorted keys
     # s * n + u: memory linear in the panels (a dense (supernodes, n) table is quadratic
     # in n, 4.7 GB for a batch plan of 1024 x 32 rooms).
-    row_keys = onp.concatenate(
-        [s * n + onp.asarray(sn.cols + sn.rows, onp.int64) for s, sn in enumerate(supers)]
-        + [onp.zeros(0, onp.int64)]
+    row_keys = onp.asarray(
+        [s * n + u for s, sn in enumerate(supers) for u in sn.cols + sn.rows], onp.int64
     )
-    row_vals = onp.concatenate(
-        [onp.arange(len(sn.cols) + len(sn.rows)) for sn in supers] + [onp.zeros(0, int)]
-    )
-    srt = onp.argsort(row_keys, kind="stable")
+    row_vals = onp.asarray([p for sn in supers for p in range(len(sn.cols) + len(sn.rows))], int)
+    srt = onp.argsort(row_keys)
     row_keys, row_vals = row_keys[srt], row_vals[srt]
     none = size
 
     def rowpos(t, row_nodes):
         q = onp.asarray(t, onp.int64) * n + row_nodes
-        at = onp.minimum(onp.searchsorted(row_keys, q), max(row_keys.size - 1, 0))
         if row_keys.size == 0:
-            return onp.full(onp.shape(q), -1)
+            return onp.full(q.shape, -1)
+        at = onp.minimum(onp.searchsorted(row_keys, q), row_keys.size - 1)
         return onp.where(row_keys[at] == q, row_vals[at], -1)
 
     def where(row_nodes, col_nodes):
@@ -527,7 +526,7 @@ def plan_batch(graph, block: int) -> BatchPlan:
     """:class:`BatchPlan` of a concrete stacked graph (leading batch axis)."""
     i, j, valid, mask, anchor = _graph_structure(graph)
     if mask.ndim != 2:
-        raise ValueError("plan_batch: expected a stacked graph (leading batch axis)")
+        raise field_error("graph", None, "plan_batch needs a stacked graph (leading batch axis)")
     g, n = mask.shape
     off = (onp.arange(g) * n)[:, None]
     free = mask & (onp.arange(n)[None, :] != anchor.reshape(g, 1))
@@ -669,8 +668,9 @@ def _factor_step(store, maps, b: int):
 
 
 # The working vector of the triangular solves has one row past the nodes, the padding
-# slot: padded columns read it and padded rows add to it, but only zeros (padded rows
-# of L21 and padded columns of L11^-1 are zero), so it stays zero without a reset.
+# slot: padded columns read it and padded rows add to it, but only zeros while every
+# front is finite (padded rows of L21 and padded columns of L11^-1 are zero), so it is
+# reset only where a failed front must not reach other graphs (``isolate``).
 
 
 def _forward_step(w, l11, l21, cix, rix, isolate: bool = False):
