@@ -42,7 +42,18 @@ import jax_dataclasses as jdc
 import numpy as onp
 from jax import numpy as jnp
 
-from .errors import field_error
+from .errors import LexisgError, field_error
+from .field_checks import (
+    check_bool,
+    check_finite,
+    check_index_array,
+    check_int,
+    check_positive,
+    check_shape,
+    check_sim3_params,
+    check_sqrt_info,
+    is_traced,
+)
 from .sim3 import Sim3
 
 __all__ = [
@@ -62,6 +73,7 @@ __all__ = [
     "num_edges",
     "num_rooms",
     "pad_graph",
+    "validate_room_graph",
     "remove_rooms",
     "reserve",
     "sqrt_info_from_information",
@@ -138,7 +150,6 @@ def to_device(x: Any, dtype: Any = None) -> jax.Array:
 
 def as_int32(x: Any, at_least_1d: bool = False) -> jax.Array:
     """``x`` as int32 (a tracer stays a tracer; a host value goes by :func:`to_device`)."""
-    from .validation import is_traced
 
     if is_traced(x):
         out = jnp.asarray(x, jnp.int32)
@@ -186,7 +197,6 @@ def pad_graph(graph: RoomPoseGraph, node_capacity: int, edge_capacity: int) -> R
     dn, de = node_capacity - n0, edge_capacity - e0
     if dn == 0 and de == 0:
         return graph
-    from .validation import is_traced
 
     # Concrete inputs are padded in numpy (no compilation per new shape).
     xp = jnp if is_traced(graph) else onp
@@ -231,6 +241,83 @@ def empty_room_graph(
         ),
     )
     return pad_graph(empty, node_capacity, edge_capacity)
+
+
+_EDGE_KINDS = (EdgeKind.TRANSITION, EdgeKind.LOOP_CLOSURE, EdgeKind.ODOMETRY)
+
+
+def validate_room_graph(graph: RoomPoseGraph) -> RoomPoseGraph:
+    """Check a (single, un-stacked) room pose graph; return it unchanged.
+
+    Checks types, shapes and dtypes of every field; finite poses, measurements and
+    square-root information everywhere (padding included); unit quaternions; for
+    valid edges, endpoints in range, live (not padded or removed) and distinct, a known
+    kind and non-singular square-root information; a live anchor (unless the graph
+    has no live node at all).
+
+    Raises
+    ------
+    LexisgError
+        Naming the field and index of the first problem.
+    """
+    if not isinstance(graph, RoomPoseGraph):
+        raise field_error("graph", None, f"expected RoomPoseGraph, got {type(graph).__name__}")
+    if is_traced(graph):
+        raise LexisgError("graph: validate_room_graph cannot run inside jit/vmap")
+    if not isinstance(graph.poses, Sim3):
+        raise field_error("poses", None, f"expected Sim3, got {type(graph.poses).__name__}")
+    edges = graph.edges
+    if not isinstance(edges, RoomEdges):
+        raise field_error("edges", None, f"expected RoomEdges, got {type(edges).__name__}")
+    if not isinstance(edges.measured, Sim3):
+        raise field_error(
+            "edges.measured", None, f"expected Sim3, got {type(edges.measured).__name__}"
+        )
+
+    poses = check_shape(graph.poses.wxyz_xyz_logs, (None, 8), "poses")
+    n = poses.shape[0]
+    mask = check_bool(graph.node_mask, (n,), "node_mask")
+    anchor = check_int(graph.anchor, (), "anchor")
+    check_sim3_params(poses, "poses")
+
+    e_i = check_int(edges.i, (None,), "edges.i")
+    e = e_i.shape[0]
+    e_j = check_int(edges.j, (e,), "edges.j")
+    kind = check_int(edges.kind, (e,), "edges.kind")
+    valid = check_bool(edges.valid, (e,), "edges.valid")
+    meas = check_shape(edges.measured.wxyz_xyz_logs, (e, 8), "edges.measured")
+    sqrt_info = check_shape(edges.sqrt_info, (e, 7, 7), "edges.sqrt_info")
+    if meas.dtype != poses.dtype:
+        raise field_error("edges.measured", None, f"dtype {meas.dtype} != poses dtype {poses.dtype}")
+    if sqrt_info.dtype != poses.dtype:
+        raise field_error(
+            "edges.sqrt_info", None, f"dtype {sqrt_info.dtype} != poses dtype {poses.dtype}"
+        )
+    check_sim3_params(meas, "edges.measured")
+    check_sqrt_info(sqrt_info, "edges.sqrt_info", rows=valid)
+
+    for name, idx in (("edges.i", e_i), ("edges.j", e_j)):
+        out = valid & ((idx < 0) | (idx >= n))
+        if out.any():
+            k = int(onp.argmax(out))
+            raise field_error(name, k, f"node {int(idx[k])} out of range [0, {n})")
+        dead = valid & ~mask[onp.clip(idx, 0, max(n - 1, 0))] if n else valid
+        if dead.any():
+            k = int(onp.argmax(dead))
+            raise field_error(name, k, f"points at padded or removed node {int(idx[k])}")
+    same = valid & (e_i == e_j)
+    if same.any():
+        k = int(onp.argmax(same))
+        raise field_error("edges.j", k, f"edge joins node {int(e_i[k])} to itself")
+    bad_kind = valid & ~onp.isin(kind, _EDGE_KINDS)
+    if bad_kind.any():
+        k = int(onp.argmax(bad_kind))
+        raise field_error("edges.kind", k, f"unknown edge kind {int(kind[k])}")
+
+    a = int(anchor)
+    if mask.any() and not (0 <= a < n and mask[a]):
+        raise field_error("anchor", None, f"node {a} is not a live node")
+    return graph
 
 
 def _sim3_params(value: Sim3 | Any, field: str) -> onp.ndarray:
@@ -279,7 +366,6 @@ def make_room_graph(
         Naming the field and index of any bad entry (see
         :func:`lexisg_jax.validation.validate_room_graph`).
     """
-    from .validation import check_index_array, validate_room_graph
 
     pose_p = _sim3_params(poses, "poses")
     n = pose_p.shape[0]
@@ -427,7 +513,6 @@ def add_room(graph: RoomPoseGraph, pose: Sim3) -> tuple[RoomPoseGraph, jax.Array
     slot is free (use :func:`grow` first). Inside jit it cannot raise: a full graph
     comes back unchanged with ``index == -1``.
     """
-    from .validation import check_sim3_params, is_traced
 
     if not is_traced(graph, pose):
         check_sim3_params(_sim3_params(pose, "pose"), "pose")
@@ -493,7 +578,6 @@ def add_edge(
     slot is full (use :func:`grow`). Inside jit it cannot raise: such an edge is not
     added and the graph comes back unchanged (use :func:`try_add_edge` for the status).
     """
-    from .validation import check_sim3_params, check_sqrt_info, is_traced
 
     if not is_traced(graph, i, j, measured, sqrt_info, kind):
         n = node_capacity(graph)
@@ -546,7 +630,6 @@ def try_remove_rooms(graph: RoomPoseGraph, indices: Any) -> RoomPoseGraph:
 
 
 def _check_live_indices(graph: RoomPoseGraph, indices: Any, field: str) -> onp.ndarray:
-    from .validation import check_index_array
 
     idx = check_index_array(indices, field)
     n = node_capacity(graph)
@@ -565,7 +648,6 @@ def remove_rooms(graph: RoomPoseGraph, indices: Any) -> RoomPoseGraph:
     Eagerly, raises LexisgError for an index out of range or not live; inside jit such
     indices are ignored.
     """
-    from .validation import is_traced
 
     if not is_traced(graph, indices):
         _check_live_indices(graph, indices, "indices")
@@ -583,7 +665,6 @@ def merge_rooms(
     Eagerly, raises LexisgError unless ``a`` and ``b`` are distinct live nodes and
     ``pose`` is valid; jittable (the checks are skipped under tracing).
     """
-    from .validation import check_sim3_params, is_traced
 
     if not is_traced(graph, a, b, pose):
         ab = _check_live_indices(graph, [a, b] if onp.ndim(a) == 0 else a, "a, b")
@@ -644,7 +725,6 @@ def isotropic_sqrt_info(sigma_t: float, sigma_r: float, sigma_s: float) -> jax.A
 
     Raises LexisgError for a non-positive or non-finite sigma.
     """
-    from .validation import check_positive
 
     for name, value in (("sigma_t", sigma_t), ("sigma_r", sigma_r), ("sigma_s", sigma_s)):
         check_positive(value, name)
@@ -658,7 +738,6 @@ def sqrt_info_from_information(omega: Any) -> jax.Array:
     Raises LexisgError if ``omega`` is not finite, not symmetric (relative 1e-9) or not
     positive definite.
     """
-    from .validation import check_finite
 
     om = check_finite(onp.asarray(omega, dtype=onp.float64), "information")
     if om.ndim < 2 or om.shape[-1] != om.shape[-2]:

@@ -80,3 +80,81 @@ def test_public_api_names_resolve():
     missing = [name for name in lexisg_jax.__all__ if not hasattr(lexisg_jax, name)]
     assert not missing, missing
     assert lexisg_jax.optimize is __import__("lexisg_jax.optim", fromlist=["optimize"]).optimize
+
+
+def _module_imports() -> dict[str, set[str]]:
+    """Every back-end module and the back-end modules it imports (at any depth of the file,
+    function-level imports included). ``from pkg import name`` counts as an import of
+    ``pkg.name`` when that is a module, else of ``pkg``; a module's own ancestor packages
+    are not counted (importing a submodule always runs them first)."""
+    names: dict[str, Path] = {}
+    for path in ROOT.rglob("*.py"):
+        parts = list(path.relative_to(ROOT.parent).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        names[".".join(parts)] = path
+    graph: dict[str, set[str]] = {}
+    for name, path in names.items():
+        package = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
+        found: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base = ".".join(package[: len(package) - node.level + 1] + ([node.module] if node.module else []))
+                elif node.module and node.module.split(".")[0] == "lexisg_jax":
+                    base = node.module
+                else:
+                    continue
+                subs = {f"{base}.{a.name}" for a in node.names} & names.keys()
+                found |= subs if subs else ({base} & names.keys())
+            elif isinstance(node, ast.Import):
+                found |= {a.name for a in node.names} & names.keys()
+        graph[name] = {d for d in found if d != name and not name.startswith(d + ".")}
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Strongly connected components of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    out: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_the_cycle_finder_finds_a_cycle():
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert _cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_back_end_modules_import_no_circle():
+    graph = _module_imports()
+    assert {"lexisg_jax.graph", "lexisg_jax.validation", "lexisg_jax.optim.api"} <= graph.keys()
+    assert "lexisg_jax.field_checks" in graph["lexisg_jax.graph"]  # the walk sees imports
+    assert _cycles(graph) == []
