@@ -9,7 +9,7 @@
   text), with per-room scales (monocular reconstructions) and perturbed initial poses.
 
 Both are generated here from seeded random draws (no external data); try them with
-``lexisg optimize examples/data/rooms.g2o --out /tmp/rooms_opt.g2o``.
+``lexisg optimize examples/data/rooms.g2o --out rooms_opt.g2o``.
 """
 
 from __future__ import annotations
