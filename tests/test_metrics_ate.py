@@ -81,10 +81,8 @@ def _evo_stats(fmt: str, ref: str, est: str, mode: str):
     return ape.get_all_statistics(), ape.error, scale
 
 
-@pytest.mark.parametrize("pair", sorted(PAIRS))
-def test_ate_equals_evo(pair):
-    fmt, ref_parts, est_parts = PAIRS[pair]
-    ref_path, est_path = str(shared_file(*ref_parts)), str(shared_file(*est_parts))
+def _assert_ate_equals_evo(fmt: str, ref_path: str, est_path: str) -> None:
+    """Ours against evo on one file pair: association, every statistic, every error, the scale."""
     ref, est = _ours(fmt, ref_path, est_path)
     r_evo, e_evo = _evo_synced(fmt, ref_path, est_path)
     if fmt != "kitti":
@@ -102,6 +100,56 @@ def test_ate_equals_evo(pair):
         np.testing.assert_allclose(np.asarray(ours.errors)[:m], errors, rtol=1e-9, atol=1e-12)
         assert float(ours.alignment.scale()) == pytest.approx(scale, rel=1e-9)
         assert not np.any(np.asarray(ours.errors)[m:])
+
+
+@pytest.mark.parametrize("pair", sorted(PAIRS))
+def test_ate_equals_evo(pair):
+    fmt, ref_parts, est_parts = PAIRS[pair]
+    _assert_ate_equals_evo(fmt, str(shared_file(*ref_parts)), str(shared_file(*est_parts)))
+
+
+def _write_generated_pair(folder, fmt: str, seed: int) -> tuple[str, str]:
+    """A smooth ground-truth walk and a drifting, noisy, scaled, rotated estimate of it,
+    on its own time stamps (offset, jittered, with gaps, so association matters)."""
+    rng = np.random.default_rng(seed)
+    n = 400
+    t = np.linspace(0.0, 40.0, n)
+    xyz = np.column_stack([3 * np.sin(t / 7), 2 * np.cos(t / 5), 0.3 * np.sin(t / 3)])
+    rot = Rotation.from_rotvec(np.column_stack([0.1 * np.sin(t / 4), 0.2 * np.cos(t / 6), t / 9]))
+    g = Rotation.from_rotvec(rng.normal(size=3))
+    drift = np.cumsum(rng.normal(scale=0.004, size=(n, 3)), axis=0)
+    est_xyz = 1.7 * g.apply(xyz + drift) + rng.normal(size=3)
+    est_rot = g * rot * Rotation.from_rotvec(rng.normal(scale=0.01, size=(n, 3)))
+    keep = np.sort(rng.choice(n, size=300, replace=False))
+    est_t = t[keep] + rng.uniform(-0.004, 0.004, size=keep.size)
+    ref_path, est_path = folder / f"ref_{fmt}_{seed}.txt", folder / f"est_{fmt}_{seed}.txt"
+    if fmt == "kitti":  # no stamps: pose k against pose k
+        for path, p, r in ((ref_path, xyz, rot), (est_path, est_xyz, est_rot)):
+            m = np.concatenate([r.as_matrix(), p[:, :, None]], axis=2).reshape(len(p), 12)
+            np.savetxt(path, m, fmt="%.12e")
+        return str(ref_path), str(est_path)
+    est_rows = np.column_stack([est_t, est_xyz[keep], est_rot[keep].as_quat()])  # xyzw
+    np.savetxt(est_path, est_rows, fmt="%.9f")
+    if fmt == "tum":
+        np.savetxt(ref_path, np.column_stack([t, xyz, rot.as_quat()]), fmt="%.9f")
+    else:  # EuRoC ground truth: ns stamps, p, q as wxyz, then velocity and biases
+        q = rot.as_quat()[:, [3, 0, 1, 2]]
+        rows = np.column_stack([np.round(t * 1e9).astype(np.int64), xyz, q, np.zeros((n, 9))])
+        header = "#timestamp, p_x, p_y, p_z, q_w, q_x, q_y, q_z, v_x, v_y, v_z, b_w_x, b_w_y, b_w_z, b_a_x, b_a_y, b_a_z"
+        lines = [header] + [",".join([str(int(r[0]))] + [f"{v:.9f}" for v in r[1:]]) for r in rows]
+        ref_path.write_text("\n".join(lines) + "\n")
+    return str(ref_path), str(est_path)
+
+
+@pytest.mark.parametrize("fmt", ["tum", "kitti", "euroc"])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_ate_equals_evo_on_generated_trajectories(tmp_path, fmt, seed):
+    """evo parity that needs no downloaded file: evo reads the same generated files."""
+    ref_path, est_path = _write_generated_pair(tmp_path, fmt, seed)
+    _assert_ate_equals_evo(fmt, ref_path, est_path)
+    if fmt != "kitti":  # association really dropped and matched poses
+        ref, est = _ours(fmt, ref_path, est_path)
+        assert 250 < int(ate_trajectories(ref, est, alignment="sim3").num_pairs) <= 300
 
 
 def test_published_values():
