@@ -46,104 +46,49 @@ from models.errors import (  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# --- the synthetic scene -----------------------------------------------------------
-
-
-def _pose(rotvec, t):
-    m = onp.eye(4)
-    m[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
-    m[:3, 3] = t
-    return m
-
-
-#: Camera-to-room poses of the known motion (room = camera 0).
-ROOM_POSES = onp.stack(
-    [
-        onp.eye(4),
-        _pose([0.0, 0.17, 0.0], [0.30, -0.10, 0.20]),
-        _pose(0.44 * onp.array([1.0, 2.0, 3.0]) / onp.sqrt(14.0), [-0.50, 0.20, 0.40]),
-    ]
+import upstream_standins as standins  # noqa: E402
+from upstream_standins.dinotxt import DINOTxt, Tokenizer, text_vector as _text_vector  # noqa: E402
+from upstream_standins.scene import (  # noqa: E402
+    ROOM_POSES,
+    WORLD,
+    apply as _apply,
+    cam_points as _cam_points,
+    depth as _depth,
+    images as _images,
+    intrinsics as _intrinsics,
 )
-#: An arbitrary world frame in which a model may report its poses.
-WORLD = _pose([0.3, -0.7, 1.1], [2.0, -1.0, 0.5])
-
-
-def _intrinsics(h, w, centred=False):
-    cx, cy = (w / 2, h / 2) if centred else (w / 2 - 0.7, h / 2 + 0.4)
-    return onp.array([[48.0, 0.0, cx], [0.0, 46.0, cy], [0.0, 0.0, 1.0]])
-
-
-def _depth(f, h, w):
-    v, u = onp.mgrid[0:h, 0:w].astype(float)
-    return 2.0 + 0.01 * u + 0.02 * v + 0.3 * f + 0.1 * onp.sin(0.3 * u + f)
-
-
-def _cam_points(depth, k):
-    h, w = depth.shape
-    v, u = onp.mgrid[0:h, 0:w].astype(float)
-    x = (u - k[0, 2]) / k[0, 0] * depth
-    y = (v - k[1, 2]) / k[1, 1] * depth
-    return onp.stack([x, y, depth], -1)
-
-
-def _images(f, h, w, seed=0):
-    return onp.random.default_rng(seed).uniform(0.0, 1.0, (f, h, w, 3))
-
-
-def _apply(m, pts):
-    return pts @ m[:3, :3].T + m[:3, 3]
-
 
 # --- MapAnything --------------------------------------------------------------------
 
 
-class FakeMapAnything:
-    """``infer(views, **options)`` -> list of per-view dicts, as MapAnything returns them.
+@pytest.fixture
+def upstream():
+    """The upstream stand-in packages importable (``mapanything``, ``sam2``, ...), as in a
+    fresh process (global Hydra uninitialised)."""
+    with standins.installed() as site:
+        yield site
+
+
+def FakeSam2():  # noqa: N802
+    """The stand-in SAM2 video predictor: each object is its prompt box moving (2, 1) px per frame."""
+    from sam2.sam2_video_predictor import SAM2VideoPredictor
+
+    return SAM2VideoPredictor(shift=(2, 1))
+
+
+def FakeMapAnything(scenes, world=WORLD, scale=1.7, dtype=torch.float64):  # noqa: N802
+    """The stand-in ``MapAnything`` (upstream's ``infer``) reporting ``scenes`` at ``scale``.
 
     ``scenes[b][i]`` is the camera-to-room pose of view ``i`` in batch element ``b``;
     poses are reported in the world frame ``world`` (cam2world, xyzw quaternions),
     every other quaternion with a flipped sign (q and -q are the same rotation).
     """
-
-    def __init__(self, scenes, world=WORLD, scale=1.7, dtype=torch.float64):
-        self.scenes, self.world, self.scale, self.dtype = scenes, world, scale, dtype
-        self.calls = []
-
-    def infer(self, views, memory_efficient_inference=True, minibatch_size=None, use_amp=True,
-              amp_dtype="bf16", apply_mask=True, mask_edges=True, apply_confidence_mask=False,
-              confidence_percentile=10, **more):
-        self.calls.append({"views": views, "memory_efficient_inference": memory_efficient_inference,
-                           "amp_dtype": amp_dtype, "minibatch_size": minibatch_size})
-        out = []
-        for i, view in enumerate(views):
-            b, _, h, w = view["img"].shape
-            k = _intrinsics(h, w)
-            rows = {key: [] for key in ("cam_quats", "cam_trans", "camera_poses", "pts3d_cam",
-                                        "pts3d", "depth_z", "intrinsics", "conf", "mask")}
-            for j in range(b):
-                pose = self.world @ self.scenes[j][i]
-                q = Rotation.from_matrix(pose[:3, :3]).as_quat()  # xyzw
-                rows["cam_quats"].append(-q if (i + j) % 2 else q)
-                rows["cam_trans"].append(pose[:3, 3])
-                rows["camera_poses"].append(pose)
-                d = _depth(i + j, h, w)
-                pc = _cam_points(d, k)
-                rows["pts3d_cam"].append(pc)
-                rows["pts3d"].append(_apply(pose, pc))
-                rows["depth_z"].append(d[..., None])
-                rows["intrinsics"].append(k)
-                rows["conf"].append(1.0 + 0.01 * d)
-                m = onp.ones((h, w, 1), bool)
-                m[0, :3] = False
-                rows["mask"].append(m)
-            res = {key: torch.tensor(onp.stack(v)).to(torch.bool if key == "mask" else self.dtype)
-                   for key, v in rows.items()}
-            res["metric_scaling_factor"] = torch.full((b,), self.scale, dtype=self.dtype)
-            out.append(res)
-        return out
+    model = standins.mapanything_model(scenes, scale=scale, dtype=dtype)
+    model.world = world
+    return model
 
 
-def test_mapanything_known_motion_to_room_sim3():
+def test_mapanything_known_motion_to_room_sim3(upstream):
     f, h, w = 3, 42, 56
     imgs = _images(f, h, w)
     fake = FakeMapAnything([list(ROOM_POSES)])
@@ -155,7 +100,9 @@ def test_mapanything_known_motion_to_room_sim3():
     onp.testing.assert_allclose(onp.asarray(rec.poses.as_matrix()), ROOM_POSES, atol=1e-6)
     onp.testing.assert_allclose(onp.asarray(rec.poses.scale()), 1.0, atol=1e-12)
     for i in range(f):
-        onp.testing.assert_allclose(onp.asarray(rec.depth[i]), _depth(i, h, w), atol=1e-6)
+        expect_depth = _depth(i, h, w)
+        expect_depth[0, :3] = 0.0  # upstream zeroes the dense outputs outside its mask
+        onp.testing.assert_allclose(onp.asarray(rec.depth[i]), expect_depth, atol=1e-6)
         onp.testing.assert_allclose(onp.asarray(rec.intrinsics[i]), _intrinsics(h, w), atol=1e-6)
     # Points: pixel (u, v) of frame f back-projected with depth and K, moved by the pose.
     pts = onp.asarray(rec.points)
@@ -178,7 +125,7 @@ def test_mapanything_known_motion_to_room_sim3():
     assert all(v["data_norm_type"] == ["dinov2"] for v in call["views"])
 
 
-def test_mapanything_float32_and_metric_off():
+def test_mapanything_float32_and_metric_off(upstream):
     f, h, w = 3, 42, 56
     fake = FakeMapAnything([list(ROOM_POSES)], dtype=torch.float32, scale=2.0)
     model = MapAnythingReconstructor(fake, buckets=((56, 42),), metric=False)
@@ -187,10 +134,10 @@ def test_mapanything_float32_and_metric_off():
     expect = ROOM_POSES.copy()
     expect[:, :3, 3] /= 2.0
     onp.testing.assert_allclose(onp.asarray(rec.poses.as_matrix()), expect, atol=2e-5)
-    onp.testing.assert_allclose(onp.asarray(rec.depth[1]), _depth(1, h, w) / 2.0, rtol=1e-5)
+    onp.testing.assert_allclose(onp.asarray(rec.depth[1])[1:], _depth(1, h, w)[1:] / 2.0, rtol=1e-5)
 
 
-def test_mapanything_relative_pose_of_pairs():
+def test_mapanything_relative_pose_of_pairs(upstream):
     # Pair m: (camera 0 of scene m, camera m + 1); T_pq = T_p^-1 T_q.
     scenes = [[ROOM_POSES[1], ROOM_POSES[2]], [ROOM_POSES[2], ROOM_POSES[0]]]
     fake = FakeMapAnything(scenes)
@@ -204,7 +151,7 @@ def test_mapanything_relative_pose_of_pairs():
     assert [v["img"].shape[0] for v in fake.calls[0]["views"]] == [2, 2]
 
 
-def test_mapanything_aspect_bucket_and_image_size_error():
+def test_mapanything_aspect_bucket_and_image_size_error(upstream):
     assert C.aspect_bucket(640, 480) == (518, 392)
     assert C.aspect_bucket(1920, 1080) == (518, 294)
     assert C.aspect_bucket(480, 640) == (392, 518)
@@ -239,15 +186,18 @@ def test_out_of_memory_gives_a_non_finite_result_not_an_exception():
     assert not bool(est.valid.any())
 
 
-def test_mapanything_missing_output_key_is_named():
-    class Broken(FakeMapAnything):
-        def infer(self, views, **kw):
-            out = super().infer(views, **kw)
-            for o in out:
-                del o["cam_quats"]
-            return out
+def test_mapanything_missing_output_key_is_named(upstream):
+    fake = FakeMapAnything([list(ROOM_POSES)])
+    infer = fake.infer
 
-    model = MapAnythingReconstructor(Broken([list(ROOM_POSES)]), buckets=((56, 42),))
+    def broken(views, **options):
+        out = infer(views, **options)
+        for o in out:
+            del o["cam_quats"]
+        return out
+
+    fake.infer = broken
+    model = MapAnythingReconstructor(fake, buckets=((56, 42),))
     with pytest.raises(UpstreamOutputError, match="'cam_quats' missing"):
         model.reconstruct(jnp.asarray(_images(3, 42, 56)), jnp.arange(3))
 
@@ -300,7 +250,7 @@ class FakeVGGT(torch.nn.Module):
         self.scenes, self.world, self.dtype = scenes, world, dtype
         self.inputs = []
 
-    def forward(self, images):
+    def forward(self, images, query_points=None):
         self.inputs.append(images)
         if images.ndim == 4:
             images = images[None]
@@ -398,53 +348,15 @@ def test_rescale_conjugates_by_the_scaling():
 # --- cue encoders ----------------------------------------------------------------------
 
 
-class FakeTokenizer:
-    """dino.txt's tokenizer: ``tokenize(list[str]) -> LongTensor (P, 77)``."""
+class FakeTokenizer(Tokenizer):
+    """dino.txt's ``tokenize``; open_clip's tokenizer is called directly."""
 
-    def tokenize(self, texts):
-        out = torch.zeros(len(texts), 77, dtype=torch.long)
-        for i, t in enumerate(texts):
-            codes = [ord(c) % 997 for c in t][:77]
-            out[i, : len(codes)] = torch.tensor(codes)
-        return out
-
-    __call__ = tokenize  # open_clip's tokenizer is called directly
-
-
-def _text_vector(tokens, dim):
-    gen = torch.Generator().manual_seed(int(tokens.sum()) % (2**31))
-    return torch.randn(dim, generator=gen, dtype=torch.float64)
-
-
-class FakeDinoTxt:
-    """dino.txt's methods; image embedding = [CLS half | mean-patch half] from known maps."""
-
-    def __init__(self):
-        self.seen = []
-
-    def _tokens(self, image):
-        b, _, h, w = image.shape
-        n = (h // 16) * (w // 16)
-        patches = torch.nn.functional.avg_pool2d(image.double(), 16)  # (B, 3, h, w)
-        patches = patches.flatten(2).transpose(1, 2)  # (B, n, 3)
-        tokens = torch.cat([patches, torch.zeros(b, n, 1024 - 3, dtype=torch.float64)], -1)
-        cls = torch.full((b, 1024), 0.25, dtype=torch.float64)
-        return cls, tokens
-
-    def encode_image(self, image, normalize=False):
-        self.seen.append(image)
-        cls, tokens = self._tokens(image)
-        return torch.cat([cls, tokens.mean(1)], -1)
-
-    def encode_image_with_patch_tokens(self, image, normalize=False):
-        cls, tokens = self._tokens(image)
-        return torch.cat([cls, tokens.mean(1)], -1), cls, tokens, tokens
-
-    def encode_text(self, text, normalize=False):
-        return torch.stack([_text_vector(t, 2048) for t in text])
+    def __call__(self, texts, context_length=77):
+        return self.tokenize(texts, context_length)
 
 
 def test_dinotxt_image_text_and_patch_space():
+    FakeDinoTxt = DINOTxt  # noqa: N806  (the upstream stand-in, 3-tuple patch tokens)
     enc = DinoTxtEncoder(FakeDinoTxt(), FakeTokenizer(), dtype=jnp.float64, image_size=32,
                          templates=("a photo of a {}.", "{}"))
     assert isinstance(enc, CueEncoder)
@@ -480,11 +392,11 @@ class FakeClip:
     def __init__(self):
         self.images = []
 
-    def encode_image(self, x):
+    def encode_image(self, x, normalize=False):
         self.images.append(x)
         return torch.cat([x.double().mean(dim=(2, 3)), torch.ones(x.shape[0], 1, dtype=torch.float64)], -1)
 
-    def encode_text(self, tokens):
+    def encode_text(self, tokens, normalize=False):
         return torch.stack([_text_vector(t, 4) for t in tokens])
 
 
@@ -536,45 +448,6 @@ class FakeDetector:
         return torch.tensor(boxes, dtype=torch.float64), torch.tensor(scores), list(phrases)
 
 
-class FakeSam2:
-    """SAM2 video predictor: each object is its prompt box moving by ``shift`` px per frame."""
-
-    def __init__(self, shift=(2, 1)):
-        self.shift, self.prompts, self.passes, self.video = shift, {}, [], None
-
-    def init_state(self, video_path, **kw):
-        frames = sorted(Path(video_path).glob("*.jpg"))
-        import cv2
-
-        self.video = [cv2.imread(str(p)) for p in frames]
-        return {"n": len(frames), "hw": self.video[0].shape[:2]}
-
-    def reset_state(self, state):
-        self.prompts = {}
-
-    def add_new_points_or_box(self, inference_state, frame_idx, obj_id, points=None, labels=None,
-                              clear_old_points=True, normalize_coords=True, box=None):
-        self.prompts[obj_id] = (frame_idx, onp.asarray(box, float))
-        return frame_idx, list(self.prompts), None
-
-    def box_at(self, obj_id, t):
-        f0, box = self.prompts[obj_id]
-        dx, dy = self.shift
-        return box + (t - f0) * onp.array([dx, dy, dx, dy], float)
-
-    def propagate_in_video(self, inference_state, start_frame_idx=None, max_frame_num_to_track=None, reverse=False):
-        n, (h, w) = inference_state["n"], inference_state["hw"]
-        self.passes.append((start_frame_idx, reverse))
-        order = range(start_frame_idx, -1, -1) if reverse else range(start_frame_idx, n)
-        for t in order:
-            ids = sorted(self.prompts)
-            logits = torch.full((len(ids), 1, h, w), -5.0)
-            for k, oid in enumerate(ids):
-                x0, y0, x1, y1 = self.box_at(oid, t).round().astype(int)
-                logits[k, 0, max(y0, 0):max(y1, 0), max(x0, 0):max(x1, 0)] = 5.0 + oid
-            yield t, ids, logits
-
-
 class FakeCropEncoder:
     def __init__(self):
         self.calls = []
@@ -584,7 +457,7 @@ class FakeCropEncoder:
         return onp.asarray(boxes, onp.float32)[:, :2] / 100.0
 
 
-def test_segmenter_boxes_masks_and_tracklets():
+def test_segmenter_boxes_masks_and_tracklets(upstream):
     f, h, w = 4, 60, 80
     imgs = jnp.asarray(_images(f, h, w))
     # Frame 0: a chair and a table; frame 2: the chair again (tracked) and a new lamp.
@@ -619,7 +492,7 @@ def test_segmenter_boxes_masks_and_tracklets():
                                 onp.array([[0.12, 0.09], [0.44, 0.30], [0.36, 0.51]]), atol=1e-6)
 
 
-def test_segmenter_no_tags_gives_empty_instances():
+def test_segmenter_no_tags_gives_empty_instances(upstream):
     seg = GroundedSam2Segmenter(FakeRam(""), object(), FakeDetector([]), FakeSam2())
     out = seg.segment(jnp.asarray(_images(2, 20, 30)), jnp.array([0, 1]))
     assert out.num_instances == 0 and int(out.masks.max()) == 0

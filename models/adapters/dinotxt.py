@@ -9,10 +9,16 @@ Embeddings
 ----------
 - image: ``encode_image`` -> 2048-d = ``[CLS part (1024) | mean-patch part (1024)]``;
 - text: ``encode_text`` -> 2048-d, compared with the image embedding by cosine;
-- patches (:meth:`DinoTxtEncoder.encode_patches`): the patch tokens ``(1024)`` of
-  ``encode_image_with_patch_tokens``, compared with the **second half** of the text
-  embedding (:meth:`DinoTxtEncoder.encode_text_patch_space`), as upstream's
-  segmentation notebook does.
+- patches (:meth:`DinoTxtEncoder.encode_patches`): the vision head's patch tokens
+  ``(1024)``, the middle element of the 3-tuple ``(features, patch_tokens,
+  backbone_patch_tokens)`` that ``encode_image_with_patch_tokens`` returns, compared
+  with the **second half** of the text embedding
+  (:meth:`DinoTxtEncoder.encode_text_patch_space`), as upstream's segmentation
+  notebook does.
+
+DINOv2's dino.txt (``dinov2_vitl14_reg4_dinotxt_tet1280d20h24l``) is refused with a
+one-line error: its hub entry takes no weight-file arguments (it downloads), and its
+model has another API (``get_visual_class_and_patch_tokens``, 14 px patches).
 
 Text embeddings are averaged over prompt templates (each normalised, then the mean
 normalised again). Images are resized on the short side to ``image_size`` and
@@ -39,6 +45,7 @@ from models.adapters._common import (
     text_over_templates,
     to_jax,
 )
+from models.adapters._setup import coerce_options, offline_hubs, parse_bool
 from models.bridge import import_torch
 from models.errors import ImageSizeError, ModelSetupError, UpstreamOutputError
 from models.weights import require_weights
@@ -46,6 +53,11 @@ from models.weights import require_weights
 __all__ = ["DinoTxtEncoder", "HUB_ENTRY", "PATCH_SIZE", "HALF"]
 
 HUB_ENTRY = "dinov3_vitl16_dinotxt_tet1280d20h24l"
+_DINOV2_REFUSAL = (
+    "DINOv2's dino.txt (dinov2_vitl14_reg4_dinotxt_tet1280d20h24l) is not supported: its hub entry "
+    "downloads its weights (no local-file arguments) and its model has another API "
+    "(get_visual_class_and_patch_tokens, 14 px patches); use DINOv3's " + HUB_ENTRY
+)
 PATCH_SIZE = 16
 #: Width of each half of the 2048-d embedding.
 HALF = 1024
@@ -77,6 +89,10 @@ class DinoTxtEncoder:
         templates: Sequence[str] = ("{}",),
         image_size: int = 224,
     ) -> None:
+        if hasattr(model, "get_visual_class_and_patch_tokens") and not hasattr(
+            model, "encode_image_with_patch_tokens"
+        ):
+            raise ModelSetupError(f"model: {_DINOV2_REFUSAL}")
         for method in ("encode_image", "encode_image_with_patch_tokens", "encode_text"):
             if not hasattr(model, method):
                 raise ModelSetupError(f"model: has no {method}(); pass a dino.txt model")
@@ -102,15 +118,26 @@ class DinoTxtEncoder:
         bpe_vocab: str | Path,
         *,
         device: Any = "cuda",
-        verify_checksum: bool = True,
+        verify_checksum: Any = True,
+        hub_entry: str = HUB_ENTRY,
         **kwargs: Any,
     ) -> "DinoTxtEncoder":
-        """Build from a local dinov3 clone and local weight files (DINOv3 License)."""
+        """Build from a local dinov3 clone and local weight files (DINOv3 License).
+
+        ``hub_entry`` must be DINOv3's dino.txt entry; DINOv2's is refused (see the
+        module notes). ``kwargs`` go to the constructor (strings from a command line
+        are converted: ``image_size=448``).
+        """
+        if hub_entry.startswith("dinov2_"):
+            raise ModelSetupError(f"hub_entry: {_DINOV2_REFUSAL}")
+        if hub_entry != HUB_ENTRY:
+            raise ModelSetupError(f"hub_entry: {hub_entry!r} is not dino.txt's entry; use {HUB_ENTRY}")
+        offline_hubs()
         torch = import_torch()
-        head = require_weights(weights, "dinotxt-vitl16", verify_hash=verify_checksum)
-        backbone = require_weights(
-            backbone_weights, "dinov3-vitl16-backbone", verify_hash=verify_checksum
-        )
+        kwargs = coerce_options(kwargs, ints=("image_size",))
+        verify = parse_bool(verify_checksum, "verify_checksum")
+        head = require_weights(weights, "dinotxt-vitl16", verify_hash=verify)
+        backbone = require_weights(backbone_weights, "dinov3-vitl16-backbone", verify_hash=verify)
         if not Path(bpe_vocab).is_file():
             raise ModelSetupError(
                 f"bpe_vocab: no file at {bpe_vocab}; download bpe_simple_vocab_16e6.txt.gz "
@@ -153,7 +180,12 @@ class DinoTxtEncoder:
         torch = import_torch()
         with torch.no_grad():
             out = self.model.encode_image_with_patch_tokens(self._images(images))
-        patches = out[-2] if len(out) == 4 else out[1]
+        if not isinstance(out, tuple) or len(out) != 3:
+            raise UpstreamOutputError(
+                "dino.txt encode_image_with_patch_tokens: expected the 3-tuple (features, patch_tokens, "
+                f"backbone_patch_tokens), got {type(out).__name__} of length {len(out) if hasattr(out, '__len__') else '?'}"
+            )
+        patches = out[1]  # the vision head's tokens (the backbone's, out[2], are not text-aligned)
         n = self.image_size // PATCH_SIZE
         if patches.ndim != 3 or patches.shape[1] != n * n or patches.shape[2] != HALF:
             raise UpstreamOutputError(

@@ -25,9 +25,11 @@ aspect ratio, patch 14; ``resize=False`` makes a size that is not a bucket an er
 from __future__ import annotations
 
 import contextlib
+import json
 import os
+import re
 import warnings
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple
 
@@ -54,15 +56,92 @@ from models.adapters._common import (
     assemble_reconstruction,
     to_jax,
 )
+from models.adapters._setup import coerce_options, offline_hubs, parse_bool
 from models.bridge import import_torch
 from models.errors import ImageSizeError, ModelSetupError, UpstreamOutputError
 from models.weights import entry, require_weights
 
-__all__ = ["InferOptions", "MapAnythingReconstructor", "REQUIRED_KEYS"]
+__all__ = [
+    "InferOptions",
+    "LOCAL_OVERRIDES",
+    "MapAnythingReconstructor",
+    "REQUIRED_KEYS",
+    "merge_overrides",
+    "parse_overrides",
+]
 
 #: Output keys of ``MapAnything.infer`` this adapter reads (per view).
 REQUIRED_KEYS = ("cam_quats", "cam_trans", "pts3d_cam", "depth_z", "intrinsics", "conf")
 _INSTALL = "pip install git+https://github.com/facebookresearch/map-anything"
+#: Hydra overrides of upstream's offline loading script (``scripts/demo_local_weight.py``).
+#: Without ``model=mapanything`` the config's ``model_str`` is ``???`` and composing
+#: the model raises ``MissingMandatoryValue``.
+LOCAL_OVERRIDES = (
+    "machine=aws",
+    "model=mapanything",
+    "model/task=images_only",
+    "model.encoder.uses_torch_hub=false",
+)
+_OVERRIDE = re.compile(r"^[+~]{0,2}[A-Za-z_][\w./@-]*(=.*)?$")
+#: A comma that starts the next ``KEY=`` of a one-string override list.
+_NEXT_KEY = re.compile(r",(?=\s*[+~]{0,2}[A-Za-z_][\w./@-]*=)")
+
+
+def parse_overrides(value: Any) -> List[str]:
+    """Hydra overrides from a list, a JSON list string or ``"KEY=VALUE,KEY=VALUE"``.
+
+    In the one-string form a comma splits only where a new ``KEY=`` follows, so a
+    value with commas (``x=[1,2]``) stays whole. Each item must look like
+    ``KEY=VALUE`` (``+``/``++``/``~`` prefixes allowed; ``~KEY`` alone deletes).
+    """
+    if value is None:
+        return []
+    if isinstance(value, str):
+        text = value.strip()
+        if not text:
+            return []
+        if text.startswith("["):
+            try:
+                items = json.loads(text)
+            except json.JSONDecodeError as exc:
+                raise ModelSetupError(f"config_overrides: {value!r} is not a JSON list ({exc.msg})") from None
+        else:
+            items = _NEXT_KEY.split(text)
+    elif isinstance(value, (list, tuple)):
+        items = list(value)
+    else:
+        raise ModelSetupError(f"config_overrides: expected a list of KEY=VALUE strings, got {type(value).__name__}")
+    out = []
+    for i, item in enumerate(items):
+        if not isinstance(item, str) or not _OVERRIDE.match(item.strip()):
+            raise ModelSetupError(f"config_overrides[{i}]: {item!r} is not a Hydra override KEY=VALUE")
+        if "=" not in item and not item.strip().startswith("~"):
+            raise ModelSetupError(f"config_overrides[{i}]: {item!r} has no '='; write KEY=VALUE")
+        out.append(item.strip())
+    return out
+
+
+def _override_key(item: str) -> str:
+    return item.split("=", 1)[0].lstrip("+~")
+
+
+def merge_overrides(defaults: Sequence[str], overrides: Sequence[str]) -> List[str]:
+    """``defaults`` then ``overrides``; an override drops the default of the same key."""
+    keys = {_override_key(o) for o in overrides}
+    return [d for d in defaults if _override_key(d) not in keys] + list(overrides)
+
+
+def _state_dict_summary(message: str) -> str:
+    """``N missing keys (e.g. a), M unexpected keys (e.g. b)`` of torch's load error."""
+    parts = []
+    for label in ("Missing", "Unexpected"):
+        found = re.search(label + r" key\(s\) in state_dict: (.*?)\.\s*(\n|$)", message)
+        if found:
+            keys = re.findall(r'"([^"]+)"', found.group(1))
+            parts.append(f"{len(keys)} {label.lower()} keys, e.g. {keys[0] if keys else '?'}")
+    if parts:
+        return "; ".join(parts)
+    return message.strip().splitlines()[-1].strip() if message.strip() else "load_state_dict failed"
 
 
 @dataclass(frozen=True)
@@ -81,6 +160,13 @@ class InferOptions:
     mask_edges: bool = True
     apply_confidence_mask: bool = False
     confidence_percentile: float = 10.0
+
+
+_INFER_FIELDS = tuple(f.name for f in fields(InferOptions))
+_BOOL_OPTIONS = ("resize", "metric", "memory_efficient_inference", "use_amp", "apply_mask", "mask_edges",
+                 "apply_confidence_mask")
+_INT_OPTIONS = ("point_stride", "minibatch_size")
+_FLOAT_OPTIONS = ("confidence_percentile",)
 
 
 @contextlib.contextmanager
@@ -172,27 +258,46 @@ class MapAnythingReconstructor:
         weights: str = "mapanything",
         dinov2_repo: str | Path | None = None,
         device: Any = "cuda",
-        verify_checksum: bool = True,
-        config_overrides: Optional[List[str]] = None,
+        verify_checksum: Any = True,
+        config_overrides: Any = None,
+        model_str: str = "mapanything",
+        strict: Any = True,
         **kwargs: Any,
     ) -> "MapAnythingReconstructor":
-        """Build from local files, never from a hub.
+        """Build from local files, never from a hub, as upstream's offline script does.
 
         Parameters
         ----------
         hydra_config:
-            A Hydra config of the mapanything repository (e.g. ``configs/train.yaml``).
+            ``configs/train.yaml`` of a mapanything checkout.
         checkpoint:
             ``model.safetensors`` of ``weights`` (``"mapanything"``, CC-BY-NC-4.0, or
             ``"mapanything-apache"``, Apache-2.0); checked against the manifest.
         config_json:
-            The checkpoint's ``config.json`` (``model_str`` / ``model_config``); by
-            default the one beside ``checkpoint`` if present.
+            The checkpoint's ``config.json``; by default the one beside ``checkpoint``.
+        config_overrides:
+            Hydra overrides (a list, or one string ``"KEY=VALUE,KEY=VALUE"`` as a
+            command line gives it), applied over :data:`LOCAL_OVERRIDES`; an override
+            of the same key replaces the default one.
+        model_str:
+            The model factory name (upstream's offline default ``"mapanything"``).
+        strict:
+            Load the state dict strictly (default): a checkpoint that does not fit the
+            model built from the config is a one-line error naming the file, instead
+            of upstream's ``strict=False`` silently keeping random weights.
         dinov2_repo:
             A local clone of facebookresearch/dinov2 for the encoder's code.
+        **kwargs:
+            The constructor's options and :class:`InferOptions` fields, as values or
+            as command-line strings (``metric=false``, ``minibatch_size=4``).
         """
+        offline_hubs()
         torch = import_torch()
-        ckpt = require_weights(checkpoint, weights, verify_hash=verify_checksum)
+        opts = coerce_options(kwargs, bools=_BOOL_OPTIONS, ints=_INT_OPTIONS, floats=_FLOAT_OPTIONS)
+        infer = {k: opts.pop(k) for k in list(opts) if k in _INFER_FIELDS}
+        if infer:
+            opts["options"] = replace(opts.get("options", InferOptions()), **infer)
+        ckpt = require_weights(checkpoint, weights, verify_hash=parse_bool(verify_checksum, "verify_checksum"))
         if entry(weights).adapter != __name__:
             raise ModelSetupError(f"weights: {weights!r} is not a MapAnything checkpoint")
         if not Path(hydra_config).is_file():
@@ -204,17 +309,34 @@ class MapAnythingReconstructor:
         helpers = optional_import("mapanything.utils.hf_utils.hf_helpers", _INSTALL, "MapAnything")
         cfg_json = Path(config_json) if config_json else ckpt.with_name("config.json")
         local = {
-            "path": str(hydra_config),
+            "path": str(Path(hydra_config).resolve()),
             "checkpoint_path": str(ckpt),
-            "config_overrides": list(config_overrides or []),
+            "model_str": str(model_str),
+            "config_overrides": merge_overrides(LOCAL_OVERRIDES, parse_overrides(config_overrides)),
+            "strict": parse_bool(strict, "strict"),
         }
         if cfg_json.is_file():
             local["config_json_path"] = str(cfg_json)
         elif config_json is not None:
             raise ModelSetupError(f"config_json: no file at {config_json}; {entry(weights).download_hint()}")
         with _local_dinov2_hub(torch, str(dinov2_repo) if dinov2_repo else None):
-            model = helpers.initialize_mapanything_local(local, dev)
-        return cls(model, device=dev, **kwargs)
+            try:
+                model = helpers.initialize_mapanything_local(local, dev)
+            except Exception as exc:
+                if type(exc).__module__.split(".")[0] in ("hydra", "omegaconf"):
+                    first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+                    raise ModelSetupError(
+                        f"hydra_config: {hydra_config} with overrides {local['config_overrides']} does not "
+                        f"compose ({type(exc).__name__}: {first}); check config_overrides"
+                    ) from None
+                if not isinstance(exc, RuntimeError) or "state_dict" not in str(exc):
+                    raise
+                raise ModelSetupError(
+                    f"checkpoint: {ckpt} does not fit the model built from {hydra_config} "
+                    f"({_state_dict_summary(str(exc))}); is it the {weights!r} checkpoint and are "
+                    "config_overrides right? (strict=false loads it anyway, leaving those weights random)"
+                ) from None
+        return cls(model, device=dev, **opts)
 
     # --- protocol ------------------------------------------------------------------
 
@@ -255,6 +377,20 @@ class MapAnythingReconstructor:
     def _jax(self, tensor: Any, key: str) -> jax.Array:
         return to_jax(tensor, self.dtype, f"outputs.{key}")
 
+    def _metric_factor(self, preds: List[Dict[str, Any]], batch: int) -> jax.Array:
+        """View 0's ``metric_scaling_factor`` flattened to ``(B,)``.
+
+        Upstream's scale head emits ``(B, 1)`` (its docstring says ``(B,)``); the
+        factor is one per batch element, shared by the views.
+        """
+        raw = preds[0]["metric_scaling_factor"]
+        if raw.numel() != batch:
+            raise UpstreamOutputError(
+                f"MapAnything.infer: metric_scaling_factor has shape {tuple(raw.shape)}, "
+                f"expected ({batch}, 1) or ({batch},)"
+            )
+        return self._jax(raw.reshape(batch), "metric_scaling_factor")
+
     def reconstruct_with_info(
         self, images: Any, frame_ids: Any
     ) -> Tuple[RoomReconstruction, Dict[str, jax.Array]]:
@@ -287,7 +423,7 @@ class MapAnythingReconstructor:
         mask = to_jax(mask_t, bool, "outputs.mask")
         info: Dict[str, jax.Array] = {"mask": mask}
         if "metric_scaling_factor" in preds[0]:
-            factor = self._jax(self._stack(preds, "metric_scaling_factor")[0, 0], "metric_scaling_factor")
+            factor = self._metric_factor(preds, 1)[0]  # ()
             info["metric_scaling_factor"] = factor
             if not self.metric:
                 poses, depth, pts_cam = rescale_reconstruction(poses, depth, pts_cam, 1.0 / factor)
@@ -342,7 +478,7 @@ class MapAnythingReconstructor:
         mean_conf = torch.where(mask_t, conf_t, 0.0).sum(dim=(1, 2, 3)) / counts.clamp_min(1)
         t_pq = _second_relative(quats, trans)
         if not self.metric and "metric_scaling_factor" in preds[0]:
-            factor = self._jax(self._stack(preds, "metric_scaling_factor")[:, 0], "metric_scaling_factor")
+            factor = self._metric_factor(preds, m)  # (M,)
             t_pq = Sim3(wxyz_xyz_logs=t_pq.wxyz_xyz_logs.at[:, 4:7].divide(factor[:, None]))
         valid = jnp.isfinite(t_pq.wxyz_xyz_logs).all(-1) & to_jax(counts > 0, bool, "counts")
         return PairEstimate(T_pq=t_pq, confidence=self._jax(mean_conf, "conf"), valid=valid)

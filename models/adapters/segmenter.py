@@ -20,7 +20,7 @@ Pipeline (paper III.F) over one room batch:
 Packages: ``ram`` (git install of recognize-anything), ``groundingdino-py``,
 ``sam2`` (all Apache-2.0); each imported only in :meth:`GroundedSam2Segmenter.from_local`.
 Both RAM++ and GroundingDINO build a BERT tokenizer: ``bert-base-uncased`` must be in
-the local Hugging Face cache (set ``HF_HUB_OFFLINE=1``).
+the local Hugging Face cache (``from_local`` sets ``HF_HUB_OFFLINE=1`` before importing them).
 """
 
 from __future__ import annotations
@@ -42,6 +42,14 @@ from models.adapters._common import (
     normalize_images,
     optional_import,
     resolve_device,
+)
+from models.adapters._setup import (
+    coerce_options,
+    guarded_torch_load,
+    hydra_on_config_module,
+    offline_hubs,
+    parse_bool,
+    require_compiled_extension,
 )
 from models.bridge import import_torch
 from models.errors import ModelSetupError, UpstreamOutputError
@@ -172,20 +180,33 @@ class GroundedSam2Segmenter:
         ram_checkpoint: str | Path,
         groundingdino_config: str | Path,
         groundingdino_checkpoint: str | Path,
-        sam2_config: str,
+        sam2_config: str = "configs/sam2.1/sam2.1_hiera_l.yaml",
         sam2_checkpoint: str | Path,
         device: Any = "cuda",
-        verify_checksum: bool = True,
+        verify_checksum: Any = True,
+        trust_checkpoints: Any = False,
         **kwargs: Any,
     ) -> "GroundedSam2Segmenter":
         """Build the three upstream models from local checkpoints (checked against the manifest).
 
-        ``sam2_config`` is the config name inside the ``sam2`` package, e.g.
-        ``"configs/sam2.1/sam2.1_hiera_l.yaml"``.
+        ``sam2_config`` is the config name inside the ``sam2`` package. The global
+        Hydra instance is reset onto ``sam2``'s own configs first: a MapAnything built
+        earlier in the process leaves it on map-anything's, where SAM2 finds no config.
+        RAM++ and GroundingDINO call ``torch.load`` without ``weights_only``; a file
+        torch refuses to load as weights only is a one-line error unless
+        ``trust_checkpoints=True`` (then ``weights_only=False``). On CUDA,
+        GroundingDINO's compiled ``groundingdino._C`` must be present.
         """
-        ram_path = require_weights(ram_checkpoint, "ram-plus-swin-large-14m", verify_hash=verify_checksum)
-        gd_path = require_weights(groundingdino_checkpoint, "groundingdino-swint-ogc", verify_hash=verify_checksum)
-        sam_path = require_weights(sam2_checkpoint, "sam2.1-hiera-large", verify_hash=verify_checksum)
+        offline_hubs()
+        torch = import_torch()
+        kwargs = coerce_options(
+            kwargs, ints=("detect_every", "tag_image_size", "detector_short_side", "detector_max_side"),
+            floats=("box_threshold", "text_threshold", "novelty_iou", "duplicate_iou"),
+        )
+        verify, trust = parse_bool(verify_checksum, "verify_checksum"), parse_bool(trust_checkpoints, "trust_checkpoints")
+        ram_path = require_weights(ram_checkpoint, "ram-plus-swin-large-14m", verify_hash=verify)
+        gd_path = require_weights(groundingdino_checkpoint, "groundingdino-swint-ogc", verify_hash=verify)
+        sam_path = require_weights(sam2_checkpoint, "sam2.1-hiera-large", verify_hash=verify)
         if not Path(groundingdino_config).is_file():
             raise ModelSetupError(
                 f"groundingdino_config: no file at {groundingdino_config}; use "
@@ -197,15 +218,21 @@ class GroundedSam2Segmenter:
         gd_inf = optional_import("groundingdino.util.inference", "pip install groundingdino-py", "GroundingDINO")
         sam_build = optional_import("sam2.build_sam", "pip install sam2", "SAM2")
         dev = resolve_device(device)
-        os.environ.setdefault("HF_HUB_OFFLINE", "1")
+        require_compiled_extension(
+            "groundingdino._C", dev, "GroundingDINO",
+            "reinstall groundingdino with CUDA_HOME set so it compiles, or pass device=cpu",
+        )
         try:
-            tagger = ram_models.ram_plus(pretrained=str(ram_path), image_size=384, vit="swin_l")
-            detector = gd_inf.load_model(str(groundingdino_config), str(gd_path), device=str(dev))
+            with guarded_torch_load(torch, "ram_checkpoint", ram_path, trust=trust):
+                tagger = ram_models.ram_plus(pretrained=str(ram_path), image_size=384, vit="swin_l")
+            with guarded_torch_load(torch, "groundingdino_checkpoint", gd_path, trust=trust):
+                detector = gd_inf.load_model(str(groundingdino_config), str(gd_path), device=str(dev))
         except OSError as exc:
             raise ModelSetupError(
                 f"RAM++ / GroundingDINO could not build their BERT tokenizer ({exc}); put "
                 "bert-base-uncased (Apache-2.0) in the Hugging Face cache on a connected machine"
             ) from exc
+        hydra_on_config_module("sam2")
         tracker = sam_build.build_sam2_video_predictor(sam2_config, str(sam_path), device=dev)
         return cls(tagger.eval().to(dev), detector, gd_inf.predict, tracker, device=dev, **kwargs)
 

@@ -1,0 +1,166 @@
+"""Set-up helpers the adapters' ``from_local`` share: option values from a command line,
+offline hubs, guarded ``torch.load``, the global Hydra instance, compiled extensions.
+
+Each guards a way a real upstream model fails to load in one process:
+
+- a command line gives every option as a string (``"false"`` is truthy):
+  :func:`coerce_options` converts the ones an adapter declares;
+- ``HF_HUB_OFFLINE`` only works when set before ``huggingface_hub`` is imported:
+  :func:`offline_hubs` sets it (and its ``transformers`` twin) and, where the
+  library is already imported, switches its module-level constant too;
+- torch >= 2.6 loads with ``weights_only=True`` by default, and RAM / GroundingDINO
+  call ``torch.load`` without saying: :func:`guarded_torch_load` turns the unpickling
+  refusal into a one-line error, and loads with ``weights_only=False`` only when the
+  caller opted in (``trust_checkpoints=True``);
+- Hydra has one global instance: :func:`hydra_on_config_module` clears whatever
+  another library left (MapAnything leaves its own configs) and initialises it on
+  the package's config module (SAM2's ``sam2``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+import os
+import pickle
+import sys
+from typing import Any, Dict, Iterable, Iterator, Mapping
+
+from models.errors import ModelSetupError
+
+__all__ = [
+    "coerce_options",
+    "parse_bool",
+    "offline_hubs",
+    "guarded_torch_load",
+    "hydra_on_config_module",
+    "require_compiled_extension",
+]
+
+_TRUE = {"1", "true", "yes", "on"}
+_FALSE = {"0", "false", "no", "off"}
+#: Environment variables that keep Hugging Face libraries from reaching a hub.
+OFFLINE_ENV = {"HF_HUB_OFFLINE": "1", "TRANSFORMERS_OFFLINE": "1", "HF_DATASETS_OFFLINE": "1"}
+
+
+def parse_bool(value: Any, field: str) -> bool:
+    """``True``/``False`` or a command-line spelling of one (``true``, ``0``, ``no``, ...)."""
+    if isinstance(value, bool):
+        return value
+    text = str(value).strip().lower()
+    if text in _TRUE:
+        return True
+    if text in _FALSE:
+        return False
+    raise ModelSetupError(f"{field}: {value!r} is not a boolean; use true or false")
+
+
+def _number(value: Any, field: str, kind: type) -> Any:
+    if value is None or (isinstance(value, str) and value.strip().lower() in ("none", "null", "")):
+        return None
+    if isinstance(value, kind) and not isinstance(value, bool):
+        return value
+    try:
+        return kind(str(value).strip())
+    except ValueError:
+        raise ModelSetupError(f"{field}: {value!r} is not {'an integer' if kind is int else 'a number'}") from None
+
+
+def coerce_options(
+    options: Mapping[str, Any],
+    *,
+    bools: Iterable[str] = (),
+    ints: Iterable[str] = (),
+    floats: Iterable[str] = (),
+) -> Dict[str, Any]:
+    """``options`` with the named entries converted from strings (others unchanged).
+
+    ``ints`` / ``floats`` accept ``none`` for ``None``. A ``dtype`` entry given as a
+    string (``float32`` / ``float64``) becomes the ``jax.numpy`` dtype.
+    """
+    out = dict(options)
+    for name in bools:
+        if name in out:
+            out[name] = parse_bool(out[name], name)
+    for names, kind in ((ints, int), (floats, float)):
+        for name in names:
+            if name in out:
+                out[name] = _number(out[name], name, kind)
+    if isinstance(out.get("dtype"), str):
+        from jax import numpy as jnp
+
+        if out["dtype"] not in ("float32", "float64"):
+            raise ModelSetupError(f"dtype: {out['dtype']!r} is not float32 or float64")
+        out["dtype"] = getattr(jnp, out["dtype"])
+    return out
+
+
+def offline_hubs() -> None:
+    """Keep Hugging Face libraries offline, whether or not they are imported yet.
+
+    Sets :data:`OFFLINE_ENV` (unless already set) and, for ``huggingface_hub`` /
+    ``transformers`` modules already imported (they read the variables once, at
+    import), their offline constants as well.
+    """
+    for key, value in OFFLINE_ENV.items():
+        os.environ.setdefault(key, value)
+    consts = sys.modules.get("huggingface_hub.constants")
+    if consts is not None and hasattr(consts, "HF_HUB_OFFLINE"):
+        consts.HF_HUB_OFFLINE = parse_bool(os.environ["HF_HUB_OFFLINE"], "HF_HUB_OFFLINE")
+
+
+@contextlib.contextmanager
+def guarded_torch_load(torch: Any, field: str, path: Any, *, trust: bool) -> Iterator[None]:
+    """Run upstream code that calls ``torch.load`` on the checkpoint ``path``.
+
+    ``trust=False``: torch's default (``weights_only=True`` in torch >= 2.6); a file
+    that needs full unpickling becomes a one-line :class:`ModelSetupError` that names
+    ``field`` and the opt-in. ``trust=True``: ``torch.load`` calls that do not say
+    ``weights_only`` get ``weights_only=False`` inside the block (arbitrary code in
+    the file can run: only for files from the named source).
+    """
+    original = torch.load
+
+    def load(*args: Any, **kwargs: Any) -> Any:
+        kwargs.setdefault("weights_only", False)
+        return original(*args, **kwargs)
+
+    if trust:
+        torch.load = load
+    try:
+        yield
+    except pickle.UnpicklingError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ModelSetupError(
+            f"{field}: torch.load refused {path} with weights_only=True ({first}); if the file is "
+            "the one from the source in the weights manifest, pass trust_checkpoints=True to load "
+            "it with weights_only=False"
+        ) from None
+    finally:
+        torch.load = original
+
+
+def hydra_on_config_module(module: str, version_base: str = "1.2") -> None:
+    """Clear the global Hydra instance and initialise it on ``module``'s configs."""
+    try:
+        from hydra import initialize_config_module
+        from hydra.core.global_hydra import GlobalHydra
+    except ImportError as exc:
+        raise ModelSetupError(
+            f"{module}: Python package `hydra` is not installed (needed to find {module}'s configs); "
+            "install it with `pip install hydra-core`"
+        ) from exc
+    GlobalHydra.instance().clear()
+    initialize_config_module(module, version_base=version_base)
+
+
+def require_compiled_extension(module: str, device: Any, what: str, hint: str) -> None:
+    """On CUDA, raise :class:`ModelSetupError` when the compiled ``module`` is absent."""
+    if getattr(device, "type", str(device)) != "cuda":
+        return
+    try:
+        found = importlib.util.find_spec(module) is not None
+    except ImportError:
+        found = False
+    if not found:
+        raise ModelSetupError(f"{what}: compiled extension `{module}` is missing, and it is needed on CUDA; {hint}")

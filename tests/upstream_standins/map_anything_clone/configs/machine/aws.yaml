@@ -1,0 +1,4 @@
+defaults:
+  - default
+
+root_data_dir: "/data"

@@ -1,0 +1,1 @@
+root_data_dir: ???

@@ -1,0 +1,2 @@
+overall_prob: 1
+dropout_prob: 0

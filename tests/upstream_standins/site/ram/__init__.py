@@ -1,0 +1,1 @@
+"""Stand-in for ``ram`` (xinyu1205/recognize-anything)."""
