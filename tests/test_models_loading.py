@@ -25,14 +25,8 @@ torch = pytest.importorskip("torch", reason="torch is the models extra: pip inst
 pytest.importorskip("hydra", reason="hydra-core is in the test extra (the upstream stand-ins use it)")
 
 import upstream_standins as standins  # noqa: E402
-from models.adapters import _setup  # noqa: E402
 from models.adapters.dinotxt import HUB_ENTRY, DinoTxtEncoder  # noqa: E402
-from models.adapters.mapanything import (  # noqa: E402
-    LOCAL_OVERRIDES,
-    MapAnythingReconstructor,
-    merge_overrides,
-    parse_overrides,
-)
+from models.adapters.mapanything import MapAnythingReconstructor  # noqa: E402
 from models.adapters.segmenter import GroundedSam2Segmenter  # noqa: E402
 from models.errors import ModelSetupError  # noqa: E402
 from upstream_standins.scene import ROOM_POSES, images  # noqa: E402
@@ -56,6 +50,15 @@ def _build_mapanything(ckpt, **kw):
     )
 
 
+def _upstream_mapanything(ckpt):
+    """MapAnything set up directly with upstream's offline loader (leaves Hydra on its configs)."""
+    from mapanything.utils.hf_utils.hf_helpers import initialize_mapanything_local
+
+    overrides = ["machine=aws", "model=mapanything", "model/task=images_only", "model.encoder.uses_torch_hub=false"]
+    local = {"path": str(standins.MAP_ANYTHING_CONFIG), "checkpoint_path": str(ckpt), "config_overrides": overrides}
+    return initialize_mapanything_local(local, "cpu")
+
+
 def _segmenter_files(tmp_path, *, ram_extra=None):
     from ram.models import RAMPlus
     from sam2.sam2_video_predictor import SAM2VideoPredictor
@@ -70,6 +73,7 @@ def _segmenter_files(tmp_path, *, ram_extra=None):
     return dict(
         ram_checkpoint=tmp_path / "ram.pth", groundingdino_config=tmp_path / "GroundingDINO_SwinT_OGC.py",
         groundingdino_checkpoint=tmp_path / "gd.pth", sam2_checkpoint=tmp_path / "sam.pt", device="cpu",
+        sam2_config="configs/sam2.1/sam2.1_hiera_l.yaml",
     )
 
 
@@ -101,6 +105,8 @@ def test_mapanything_from_local_uses_upstream_offline_defaults(upstream, ma_chec
 
 
 def test_mapanything_string_overrides_are_key_value_items(upstream, ma_checkpoint):
+    from models.adapters.mapanything import LOCAL_OVERRIDES, merge_overrides, parse_overrides
+
     assert parse_overrides("model.encoder.uses_torch_hub=true,+extra.values=[1,2],machine=aws") == [
         "model.encoder.uses_torch_hub=true", "+extra.values=[1,2]", "machine=aws"]
     assert parse_overrides('["a=1", "b=2"]') == ["a=1", "b=2"]
@@ -108,6 +114,9 @@ def test_mapanything_string_overrides_are_key_value_items(upstream, ma_checkpoin
         "machine=aws", "model=mapanything", "model/task=images_only", "model.encoder.uses_torch_hub=true"]
     with pytest.raises(ModelSetupError, match=r"config_overrides\[0\]: 'oops' has no '='"):
         parse_overrides("oops")
+
+
+def test_mapanything_string_override_reaches_hydra(upstream, ma_checkpoint):
     model = _build_mapanything(ma_checkpoint, config_overrides="model.encoder.uses_torch_hub=true").model
     assert model.encoder_config["uses_torch_hub"] is True
 
@@ -174,7 +183,7 @@ def test_metric_scale_of_shape_b_1_divides_out_in_pairs_and_is_a_scalar(upstream
 def test_stand_in_reproduces_sam2_failure_after_mapanything(upstream, ma_checkpoint, tmp_path):
     from hydra.errors import MissingConfigException
 
-    _build_mapanything(ma_checkpoint)
+    _upstream_mapanything(ma_checkpoint)
     from sam2.build_sam import build_sam2_video_predictor
 
     files = _segmenter_files(tmp_path)
@@ -185,7 +194,7 @@ def test_stand_in_reproduces_sam2_failure_after_mapanything(upstream, ma_checkpo
 def test_segmenter_builds_after_mapanything_in_one_process(upstream, ma_checkpoint, tmp_path):
     from hydra.core.global_hydra import GlobalHydra
 
-    recon = _build_mapanything(ma_checkpoint)
+    recon = MapAnythingReconstructor(_upstream_mapanything(ma_checkpoint), buckets=((56, 42),))
     files = _segmenter_files(tmp_path)
     seg = GroundedSam2Segmenter.from_local(**files)
     assert GlobalHydra.instance().is_initialized()
@@ -212,7 +221,7 @@ def test_dinov2_dinotxt_is_refused_in_one_line(tmp_path):
 
     head, bb, bpe = _dinotxt_files(tmp_path)
     with pytest.raises(ModelSetupError) as err:
-        DinoTxtEncoder.from_local(standins.DINOV3_CLONE, head, bb, bpe, device="cpu",
+        DinoTxtEncoder.from_local(standins.DINOV3_CLONE, head, bb, bpe, device="cpu", verify_checksum=False,
                                   hub_entry="dinov2_vitl14_reg4_dinotxt_tet1280d20h24l")
     msg = str(err.value)
     assert "DINOv2" in msg and HUB_ENTRY in msg and "get_visual_class_and_patch_tokens" in msg and "\n" not in msg
@@ -223,7 +232,7 @@ def test_dinov2_dinotxt_is_refused_in_one_line(tmp_path):
 def test_dinotxt_from_local_clone_and_upstream_three_tuple(tmp_path):
     head, bb, bpe = _dinotxt_files(tmp_path)
     enc = DinoTxtEncoder.from_local(standins.DINOV3_CLONE, head, bb, bpe, device="cpu", image_size="32",
-                                    verify_checksum="false",
+                                    verify_checksum=False,
                                     dtype=jnp.float64)
     assert enc.image_size == 32
     imgs = images(1, 32, 32)
@@ -247,6 +256,13 @@ def test_dinotxt_from_local_clone_and_upstream_three_tuple(tmp_path):
 # --- process hygiene -------------------------------------------------------------------
 
 
+@pytest.fixture
+def _setup():
+    from models.adapters import _setup
+
+    return _setup
+
+
 def test_torch_load_refusal_is_one_line_and_trust_is_an_opt_in(upstream, tmp_path):
     files = _segmenter_files(tmp_path, ram_extra=argparse.Namespace(lr=0.1))
     with pytest.raises(ModelSetupError) as err:
@@ -259,7 +275,7 @@ def test_torch_load_refusal_is_one_line_and_trust_is_an_opt_in(upstream, tmp_pat
     assert torch.load.__module__ == "torch.serialization"  # the patch is undone
 
 
-def test_guarded_torch_load_passes_other_errors_and_restores_torch_load(tmp_path):
+def test_guarded_torch_load_passes_other_errors_and_restores_torch_load(_setup, tmp_path):
     with pytest.raises(ValueError):
         with _setup.guarded_torch_load(torch, "x", tmp_path, trust=True):
             raise ValueError("unrelated")
@@ -269,14 +285,14 @@ def test_guarded_torch_load_passes_other_errors_and_restores_torch_load(tmp_path
             raise pickle.UnpicklingError("Weights only load failed.\nmore")
 
 
-def test_groundingdino_without_compiled_ops_is_refused_on_cuda(upstream):
+def test_groundingdino_without_compiled_ops_is_refused_on_cuda(_setup, upstream):
     with pytest.raises(ModelSetupError) as err:
         _setup.require_compiled_extension("groundingdino._C", torch.device("cuda"), "GroundingDINO", "reinstall")
     assert "groundingdino._C" in str(err.value) and "\n" not in str(err.value)
     _setup.require_compiled_extension("groundingdino._C", torch.device("cpu"), "GroundingDINO", "reinstall")
 
 
-def test_offline_hubs_sets_variables_and_an_imported_constant(monkeypatch):
+def test_offline_hubs_sets_variables_and_an_imported_constant(_setup, monkeypatch):
     import sys
     import types
 
@@ -291,7 +307,7 @@ def test_offline_hubs_sets_variables_and_an_imported_constant(monkeypatch):
     assert consts.HF_HUB_OFFLINE is True
 
 
-def test_coerce_options_converts_command_line_strings():
+def test_coerce_options_converts_command_line_strings(_setup):
     got = _setup.coerce_options({"a": "False", "n": "3", "x": "0.5", "m": "none", "dtype": "float64", "s": "s"},
                                 bools=("a",), ints=("n", "m"), floats=("x",))
     assert got == {"a": False, "n": 3, "x": 0.5, "m": None, "dtype": jnp.float64, "s": "s"}
