@@ -1,4 +1,4 @@
-"""The ``lexisg`` command: ``demo``, ``run``, ``eval`` and ``optimize``.
+"""The ``lexisg`` command: ``demo``, ``run``, ``eval``, ``optimize`` and ``weights verify``.
 
 Exit codes
 ----------
@@ -145,6 +145,11 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("output", help="output folder of 'lexisg run' or 'lexisg demo' (holds scene_graph/)")
     e.add_argument("--gt", required=True, help="lexisg-rgbd dataset folder with the ground truth")
     e.add_argument("--json", action="store_true", help="print the scores as JSON")
+
+    w = sub.add_parser("weights", help="check a downloaded checkpoint against the weights manifest (model extras)")
+    w.add_argument("action", choices=("verify",), help="verify: print the file's sha256 and pin it where unrecorded")
+    w.add_argument("path", help="checkpoint file")
+    w.add_argument("--name", default=None, help="manifest entry (default: the entry whose file name it has)")
 
     o = sub.add_parser("optimize", help="optimise a pose-graph file (g2o SE(3) or LEXISG Sim(3) text)")
     o.add_argument("input", help="graph file (.g2o, or a LEXISG_SIM3_GRAPH text file)")
@@ -468,7 +473,21 @@ def cmd_optimize(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-COMMANDS = {"demo": cmd_demo, "run": cmd_run, "eval": cmd_eval, "optimize": cmd_optimize}
+def _command_entry(name: str) -> Any:
+    """A command a front-end package registers (entry point group ``lexisg_jax.commands``)."""
+    from importlib.metadata import entry_points
+
+    found = {ep.name: ep for ep in entry_points(group="lexisg_jax.commands")}
+    if name not in found:
+        raise UserError(f"{name}: comes with the model extras; install them (pip install 'lexisg_jax[models]')")
+    return found[name].load()
+
+
+def cmd_weights(args: argparse.Namespace) -> int:
+    return int(_command_entry("weights")(args.action, args.path, args.name))
+
+
+COMMANDS = {"demo": cmd_demo, "run": cmd_run, "eval": cmd_eval, "optimize": cmd_optimize, "weights": cmd_weights}
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:

@@ -111,3 +111,53 @@ def test_command_line(tmp_path, capsys):
     assert "facebook/VGGT-1B" in capsys.readouterr().out
     assert _main(["list"]) == 0
     assert "sam2.1_hiera_large.pt" in capsys.readouterr().out
+
+
+def test_verify_pins_an_unrecorded_checksum_and_later_loads_check_it(tmp_path, monkeypatch, capsys):
+    from models.weights import cli_command, verify_and_pin
+
+    pins = tmp_path / "pins.json"
+    monkeypatch.setenv("LEXISG_WEIGHTS_PINS", str(pins))
+    f = tmp_path / "sam2.1_hiera_large.pt"
+    f.write_bytes(b"weights v1")
+    digest = hashlib.sha256(b"weights v1").hexdigest()
+    assert cli_command("verify", str(f)) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == f"sam2.1-hiera-large: {f}, 10 bytes, sha256 {digest}: pinned now in {pins} (later loads check it)"
+    assert out[1] == f'to pin it in the manifest: "sha256": "{digest}", "size_bytes": 10'
+    assert json.loads(pins.read_text())["pins"]["sam2.1-hiera-large"]["sha256"] == digest
+    assert check_weights(f, "sam2.1-hiera-large").verified  # a load checks the pin now
+    assert verify_and_pin(f)["state"] == "verified-pin"
+    f.write_bytes(b"weights v2")
+    with pytest.raises(ChecksumMismatchError, match=f"the pin in {re.escape(str(pins))} says {digest}"):
+        require_weights(f, "sam2.1-hiera-large")
+    # Ambiguous or unknown file names need --name.
+    ma = tmp_path / "model.safetensors"
+    ma.write_bytes(b"x")
+    with pytest.raises(ModelSetupError, match="mapanything, mapanything-apache; pass --name"):
+        verify_and_pin(ma)
+    assert verify_and_pin(ma, "mapanything-apache")["state"] == "pinned"
+
+
+def test_lexisg_weights_verify_command(tmp_path, monkeypatch, capsys):
+    from lexisg_jax import cli
+    from models.weights import cli_command
+
+    monkeypatch.setenv("LEXISG_WEIGHTS_PINS", str(tmp_path / "pins.json"))
+    monkeypatch.setattr(cli, "_command_entry", lambda name: cli_command)
+    f = tmp_path / "groundingdino_swint_ogc.pth"
+    f.write_bytes(b"gd")
+    assert cli.main(["weights", "verify", str(f)]) == 0
+    assert hashlib.sha256(b"gd").hexdigest() in capsys.readouterr().out
+    assert cli.main(["weights", "verify", str(tmp_path / "nothing.pth")]) == 2
+    assert "nothing.pth is no file name of the manifest" in capsys.readouterr().err
+
+
+def test_weights_command_is_registered_for_the_cli():
+    import tomllib
+    from pathlib import Path
+
+    meta = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())
+    target = meta["project"]["entry-points"]["lexisg_jax.commands"]["weights"]
+    module, func = target.split(":")
+    assert callable(getattr(importlib.import_module(module), func))
