@@ -533,25 +533,6 @@ def test_importing_models_does_not_import_torch():
     assert out.stdout.strip() == "False"
 
 
-def test_gpu_smoke_skips_without_cuda_or_weights(tmp_path, capsys, monkeypatch):
-    sys.path.insert(0, str(ROOT / "scripts"))
-    try:
-        import gpu_smoke
-    finally:
-        sys.path.pop(0)
-    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
-    assert gpu_smoke.main(["--weights", str(tmp_path)]) == 0
-    assert capsys.readouterr().out.strip() == "skipped: no CUDA device (torch.cuda.is_available() is False)"
-    # With a CUDA device but no weights, each model says where its weights should be.
-    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
-    assert gpu_smoke.main(["--weights", str(tmp_path), "--models", "vggt,openclip", "--frames", "2"]) == 0
-    out = capsys.readouterr().out.splitlines()
-    assert out == [
-        f"skipped: vggt: no weights at {tmp_path / 'vggt' / 'model.pt'}",
-        f"skipped: openclip: no weights at {tmp_path / 'openclip' / 'open_clip_pytorch_model.bin'}",
-    ]
-
-
 def test_front_end_names_resolve_to_classes_of_their_protocol():
     import importlib
 

@@ -313,3 +313,75 @@ def test_coerce_options_converts_command_line_strings(_setup):
     assert got == {"a": False, "n": 3, "x": 0.5, "m": None, "dtype": jnp.float64, "s": "s"}
     with pytest.raises(ModelSetupError, match="n: 'three' is not an integer"):
         _setup.coerce_options({"n": "three"}, ints=("n",))
+
+
+# --- the smoke script -----------------------------------------------------------------
+
+
+def _smoke():
+    import importlib
+    import sys
+
+    sys.path.insert(0, str(standins.HERE.parents[1] / "scripts"))
+    try:
+        return importlib.import_module("gpu_smoke")
+    finally:
+        sys.path.pop(0)
+
+
+def test_gpu_smoke_report_on_cpu_with_stand_ins(tmp_path):
+    """Every front end with a stand-in is built in one process in the mapper's order
+    (MapAnything, then dino.txt, then RAM++ / GroundingDINO / SAM2), run on a few frames,
+    then a short ``lexisg run`` maps frames with them; the JSON report says so."""
+    import json
+
+    report = tmp_path / "smoke.json"
+    assert _smoke().main(["--standins", "--report", str(report), "--frames", "2", "--run-frames", "8"]) == 0
+    got = json.loads(report.read_text())
+    assert got["mode"] == "standins" and got["device"] == "cpu"
+    assert got["order"] == ["mapanything", "vggt", "dinotxt", "openclip", "grounded-sam2"]
+    models = got["models"]
+    assert {n: m["status"] for n, m in models.items()} == {
+        "mapanything": "ok", "vggt": "skipped", "dinotxt": "ok", "openclip": "skipped", "grounded-sam2": "ok"}
+    assert models["mapanything"]["outputs"]["depth"] == [2, 392, 518]  # the 518 bucket of 160x120
+    assert models["mapanything"]["outputs"]["finite"] and models["mapanything"]["outputs"]["pair_valid"]
+    assert models["dinotxt"]["outputs"]["image_features"] == [2, 2048]
+    assert models["grounded-sam2"]["outputs"]["labels"] == ["chair", "table"]
+    assert models["vggt"]["reason"] == "no stand-in of this package in the test suite"
+    assert all(m["peak_gpu_gib"] is None for m in models.values() if m["status"] == "ok")
+    assert got["bridge"]["cuda"] == {"zero_copy": None, "reason": "no CUDA device"}
+    assert got["bridge"]["cpu"]["zero_copy"] in (True, False)
+    run = got["run"]
+    assert run["status"] == "ok" and run["exit_code"] == 0, run
+    assert run["front_ends"] == {"reconstructor": "mapanything", "cues": "dinotxt", "segmenter": "grounded-sam2"}
+    assert "scene_graph" in run["outputs"]
+
+
+def test_gpu_smoke_without_cuda_skips_real_models_with_the_reason(tmp_path, monkeypatch):
+    import json
+
+    smoke = _smoke()
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    report = tmp_path / "smoke.json"
+    assert smoke.main(["--report", str(report), "--no-run"]) == 0
+    got = json.loads(report.read_text())
+    assert {m["status"] for m in got["models"].values()} == {"skipped"}
+    assert got["models"]["mapanything"]["reason"].startswith("no CUDA device")
+    # With CUDA, each model without its files says which file is missing.
+    args = smoke.argparse.Namespace(weights=str(tmp_path), mapanything_repo=None, mapanything_weights="mapanything",
+                                    dinov2_repo=None, dinov3_repo=None)
+    opts = smoke.real_options(args, "cuda")
+    assert opts["vggt"] == f"no file at {tmp_path / 'vggt' / 'model.pt'}"
+    assert opts["grounded-sam2"] == f"no file at {tmp_path / 'ram' / 'ram_plus_swin_large_14m.pth'}"
+
+
+def test_share_gpu_with_torch_turns_preallocation_off_before_jax_starts():
+    import subprocess
+    import sys
+
+    code = ("import os; os.environ.pop('XLA_PYTHON_CLIENT_PREALLOCATE', None); "
+            "from models.adapters._setup import share_gpu_with_torch; ok = share_gpu_with_torch(); "
+            "print(ok, os.environ['XLA_PYTHON_CLIENT_PREALLOCATE'])")
+    out = subprocess.run([sys.executable, "-c", code], cwd=standins.HERE.parents[1], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.split() == ["True", "false"]

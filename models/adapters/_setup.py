@@ -14,7 +14,10 @@ Each guards a way a real upstream model fails to load in one process:
   caller opted in (``trust_checkpoints=True``);
 - Hydra has one global instance: :func:`hydra_on_config_module` clears whatever
   another library left (MapAnything leaves its own configs) and initialises it on
-  the package's config module (SAM2's ``sam2``).
+  the package's config module (SAM2's ``sam2``);
+- JAX takes 75 % of GPU memory when it first touches the GPU: :func:`share_gpu_with_torch`
+  sets ``XLA_PYTHON_CLIENT_PREALLOCATE=false`` while that is still possible, and
+  warns when JAX already holds the GPU.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import importlib.util
 import os
 import pickle
 import sys
+import warnings
 from typing import Any, Dict, Iterable, Iterator, Mapping
 
 from models.errors import ModelSetupError
@@ -35,6 +39,7 @@ __all__ = [
     "guarded_torch_load",
     "hydra_on_config_module",
     "require_compiled_extension",
+    "share_gpu_with_torch",
 ]
 
 _TRUE = {"1", "true", "yes", "on"}
@@ -164,3 +169,32 @@ def require_compiled_extension(module: str, device: Any, what: str, hint: str) -
         found = False
     if not found:
         raise ModelSetupError(f"{what}: compiled extension `{module}` is missing, and it is needed on CUDA; {hint}")
+
+
+def share_gpu_with_torch() -> bool:
+    """Keep JAX from preallocating GPU memory the torch models need.
+
+    Sets ``XLA_PYTHON_CLIENT_PREALLOCATE=false`` unless the environment already says
+    (a memory fraction, ``XLA_PYTHON_CLIENT_MEM_FRACTION``, counts too). Returns False,
+    with a warning, when JAX's GPU backend was started before with preallocation on
+    (the variable is read only then): set it before the first JAX operation.
+    """
+    if "XLA_PYTHON_CLIENT_MEM_FRACTION" not in os.environ:
+        os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+    if "jax" not in sys.modules:
+        return True
+    try:
+        from jax._src import xla_bridge
+
+        started = xla_bridge.backends_are_initialized()
+        on_gpu = started and any(d.platform == "gpu" for d in sys.modules["jax"].devices())
+    except Exception:  # noqa: BLE001 - a private JAX API; without it nothing can be told
+        return True
+    if on_gpu and os.environ.get("XLA_PYTHON_CLIENT_PREALLOCATE", "true").lower() != "false":
+        warnings.warn(
+            "JAX started on the GPU with memory preallocation on (75 % of the GPU); set "
+            "XLA_PYTHON_CLIENT_PREALLOCATE=false before the first JAX operation of the process",
+            stacklevel=2,
+        )
+        return False
+    return True

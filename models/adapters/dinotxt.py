@@ -45,7 +45,7 @@ from models.adapters._common import (
     text_over_templates,
     to_jax,
 )
-from models.adapters._setup import coerce_options, offline_hubs, parse_bool
+from models.adapters._setup import coerce_options, offline_hubs, parse_bool, share_gpu_with_torch
 from models.bridge import import_torch
 from models.errors import ImageSizeError, ModelSetupError, UpstreamOutputError
 from models.weights import require_weights
@@ -133,6 +133,7 @@ class DinoTxtEncoder:
         if hub_entry != HUB_ENTRY:
             raise ModelSetupError(f"hub_entry: {hub_entry!r} is not dino.txt's entry; use {HUB_ENTRY}")
         offline_hubs()
+        share_gpu_with_torch()
         torch = import_torch()
         kwargs = coerce_options(kwargs, ints=("image_size",))
         verify = parse_bool(verify_checksum, "verify_checksum")

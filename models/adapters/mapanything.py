@@ -56,7 +56,7 @@ from models.adapters._common import (
     assemble_reconstruction,
     to_jax,
 )
-from models.adapters._setup import coerce_options, offline_hubs, parse_bool
+from models.adapters._setup import coerce_options, offline_hubs, parse_bool, share_gpu_with_torch
 from models.bridge import import_torch
 from models.errors import ImageSizeError, ModelSetupError, UpstreamOutputError
 from models.weights import entry, require_weights
@@ -292,6 +292,7 @@ class MapAnythingReconstructor:
             as command-line strings (``metric=false``, ``minibatch_size=4``).
         """
         offline_hubs()
+        share_gpu_with_torch()
         torch = import_torch()
         opts = coerce_options(kwargs, bools=_BOOL_OPTIONS, ints=_INT_OPTIONS, floats=_FLOAT_OPTIONS)
         infer = {k: opts.pop(k) for k in list(opts) if k in _INFER_FIELDS}

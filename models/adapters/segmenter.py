@@ -50,6 +50,7 @@ from models.adapters._setup import (
     offline_hubs,
     parse_bool,
     require_compiled_extension,
+    share_gpu_with_torch,
 )
 from models.bridge import import_torch
 from models.errors import ModelSetupError, UpstreamOutputError
@@ -198,6 +199,7 @@ class GroundedSam2Segmenter:
         GroundingDINO's compiled ``groundingdino._C`` must be present.
         """
         offline_hubs()
+        share_gpu_with_torch()
         torch = import_torch()
         kwargs = coerce_options(
             kwargs, ints=("detect_every", "tag_image_size", "detector_short_side", "detector_max_side"),
@@ -330,7 +332,7 @@ class GroundedSam2Segmenter:
         imgs01 = check_images(images)
         f, h, w, _ = imgs01.shape
         ids = check_frame_ids(frame_ids, f)
-        host = onp.asarray(imgs01, onp.float32)
+        host = onp.array(imgs01, onp.float32)  # writable: torch.from_numpy shares it
         pixels = torch.from_numpy(host).permute(0, 3, 1, 2).contiguous().to(self.device)
         detect = list(range(0, f, self.detect_every)) if self.detect_every else [0]
         objects: List[Detection] = []
