@@ -2,11 +2,17 @@
 
 Upstream: facebookresearch/map-anything (package ``mapanything``, code Apache-2.0;
 weights ``facebook/map-anything`` CC-BY-NC-4.0 or ``facebook/map-anything-apache``
-Apache-2.0). Built from local files only (:meth:`MapAnythingReconstructor.from_local`):
-a Hydra config from the mapanything repository, the checkpoint's ``config.json`` and
-its ``model.safetensors``. The DINOv2 encoder's ``torch.hub.load`` code fetch is
-redirected to a local clone of facebookresearch/dinov2 (or a pre-filled hub cache),
-with DINOv2's own weight download switched off (the checkpoint holds them).
+Apache-2.0). Built from local files only (:meth:`MapAnythingReconstructor.from_local`)
+through upstream's ``initialize_mapanything_local``, as its offline script does:
+``configs/train.yaml`` of a mapanything checkout with the overrides
+:data:`LOCAL_OVERRIDES` (the config's ``model_str`` is ``???`` without
+``model=mapanything``), ``model_str="mapanything"``, the checkpoint's ``config.json``
+and ``model.safetensors``, loaded strictly (upstream defaults to ``strict=False``,
+which would keep random weights for keys the file lacks). The DINOv2 encoder's
+``torch.hub.load`` code fetch is redirected to a local clone of
+facebookresearch/dinov2 (or a pre-filled hub cache), with DINOv2's own weight download
+switched off (the checkpoint holds them). Upstream leaves the global Hydra instance
+initialised on its configs; the SAM2 segmenter re-initialises it on its own.
 
 Conventions converted
 ---------------------
@@ -15,8 +21,9 @@ poses, OpenCV axes, in the world frame of the model (view 0 when no poses are
 input). They become ``Sim3`` camera-to-room poses relative to view 0
 (``T_0^-1 T_f``), so the result holds whatever world frame the model used. Depth is
 ``depth_z``; points are ``pts3d_cam`` mapped by those poses. All geometry comes
-back metric: upstream has already multiplied it by ``metric_scaling_factor``, which
-:meth:`reconstruct_with_info` reports (``metric=False`` divides it out again).
+back metric: upstream has already multiplied it by ``metric_scaling_factor`` (shape
+``(B, 1)`` from its scale head), which :meth:`reconstruct_with_info` reports as a
+scalar (``metric=False`` divides it out again).
 
 Images are resized (cover, then centre crop) to the 518 aspect bucket nearest their
 aspect ratio, patch 14; ``resize=False`` makes a size that is not a bucket an error.

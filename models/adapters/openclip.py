@@ -31,6 +31,7 @@ from models.adapters._common import (
     text_over_templates,
     to_jax,
 )
+from models.adapters._setup import offline_hubs, parse_bool, share_gpu_with_torch
 from models.bridge import import_torch
 from models.errors import ImageSizeError, ModelSetupError, UpstreamOutputError
 from models.weights import require_weights
@@ -99,11 +100,13 @@ class OpenClipEncoder:
         model_name: str = "ViT-H-14",
         weights: str = "openclip-vit-h-14-laion2b",
         device: Any = "cuda",
-        verify_checksum: bool = True,
+        verify_checksum: Any = True,
         **kwargs: Any,
     ) -> "OpenClipEncoder":
         """``open_clip.create_model_and_transforms(model_name, pretrained=<local file>)``."""
-        ckpt = require_weights(checkpoint, weights, verify_hash=verify_checksum)
+        offline_hubs()
+        share_gpu_with_torch()
+        ckpt = require_weights(checkpoint, weights, verify_hash=parse_bool(verify_checksum, "verify_checksum"))
         open_clip = optional_import("open_clip", _INSTALL, "OpenCLIP")
         dev = resolve_device(device)
         model, _, preprocess = open_clip.create_model_and_transforms(

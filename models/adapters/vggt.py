@@ -46,6 +46,7 @@ from models.adapters._common import (
     vggt_pose_encoding_to_intrinsics,
     vggt_target_size,
 )
+from models.adapters._setup import coerce_options, parse_bool, share_gpu_with_torch
 from models.bridge import import_torch
 from models.errors import ImageSizeError, ModelSetupError, UpstreamOutputError
 from models.weights import entry, require_weights
@@ -137,12 +138,18 @@ class VGGTReconstructor:
         *,
         weights: str = "vggt-1b",
         device: Any = "cuda",
-        verify_checksum: bool = True,
+        verify_checksum: Any = True,
         **kwargs: Any,
     ) -> "VGGTReconstructor":
-        """``VGGT()`` with the state dict of a local ``model.pt`` (checked against the manifest)."""
+        """``VGGT()`` with the state dict of a local ``model.pt`` (checked against the manifest).
+
+        ``kwargs`` go to the constructor; command-line strings are converted.
+        """
+        share_gpu_with_torch()
         torch = import_torch()
-        ckpt = require_weights(checkpoint, weights, verify_hash=verify_checksum)
+        kwargs = coerce_options(kwargs, bools=("resize",), ints=("point_stride", "size", "patch"),
+                                floats=("confidence_threshold",))
+        ckpt = require_weights(checkpoint, weights, verify_hash=parse_bool(verify_checksum, "verify_checksum"))
         if entry(weights).adapter != __name__:
             raise ModelSetupError(f"weights: {weights!r} is not a VGGT checkpoint")
         dev = resolve_device(device)
