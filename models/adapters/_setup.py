@@ -3,8 +3,10 @@ offline hubs, guarded ``torch.load``, the global Hydra instance, compiled extens
 
 Each guards a way a real upstream model fails to load in one process:
 
-- a command line gives every option as a string (``"false"`` is truthy):
-  :func:`coerce_options` converts the ones an adapter declares;
+- a command line gives every option as a string (``"false"`` is truthy, and a
+  string of Hydra overrides would become a list of characters): :func:`coerce_options`
+  converts the ones an adapter declares, :func:`parse_overrides` splits
+  ``KEY=VALUE,KEY=VALUE``;
 - ``HF_HUB_OFFLINE`` only works when set before ``huggingface_hub`` is imported:
   :func:`offline_hubs` sets it (and its ``transformers`` twin) and, where the
   library is already imported, switches its module-level constant too;
@@ -24,11 +26,13 @@ from __future__ import annotations
 
 import contextlib
 import importlib.util
+import json
 import os
 import pickle
+import re
 import sys
 import warnings
-from typing import Any, Dict, Iterable, Iterator, Mapping
+from typing import Any, Dict, Iterable, Iterator, List, Mapping, Sequence
 
 from models.errors import ModelSetupError
 
@@ -40,6 +44,9 @@ __all__ = [
     "hydra_on_config_module",
     "require_compiled_extension",
     "share_gpu_with_torch",
+    "parse_overrides",
+    "merge_overrides",
+    "state_dict_summary",
 ]
 
 _TRUE = {"1", "true", "yes", "on"}
@@ -169,6 +176,68 @@ def require_compiled_extension(module: str, device: Any, what: str, hint: str) -
         found = False
     if not found:
         raise ModelSetupError(f"{what}: compiled extension `{module}` is missing, and it is needed on CUDA; {hint}")
+
+
+_OVERRIDE = re.compile(r"^[+~]{0,2}[A-Za-z_][\w./@-]*(=.*)?$")
+#: A comma that starts the next ``KEY=`` of a one-string override list.
+_NEXT_KEY = re.compile(r",(?=\s*[+~]{0,2}[A-Za-z_][\w./@-]*=)")
+
+
+def parse_overrides(value: Any) -> List[str]:
+    """Hydra overrides from a list, a JSON list string or ``"KEY=VALUE,KEY=VALUE"``.
+
+    In the one-string form a comma splits only where a new ``KEY=`` follows, so a
+    value with commas (``x=[1,2]``) stays whole. Each item must look like
+    ``KEY=VALUE`` (``+``/``++``/``~`` prefixes allowed; ``~KEY`` alone deletes).
+    """
+    if value is None:
+        return []
+    if isinstance(value, str):
+        text = value.strip()
+        if not text:
+            return []
+        if text.startswith("["):
+            try:
+                items = json.loads(text)
+            except json.JSONDecodeError as exc:
+                raise ModelSetupError(f"config_overrides: {value!r} is not a JSON list ({exc.msg})") from None
+        else:
+            items = _NEXT_KEY.split(text)
+    elif isinstance(value, (list, tuple)):
+        items = list(value)
+    else:
+        raise ModelSetupError(f"config_overrides: expected a list of KEY=VALUE strings, got {type(value).__name__}")
+    out = []
+    for i, item in enumerate(items):
+        if not isinstance(item, str) or not _OVERRIDE.match(item.strip()):
+            raise ModelSetupError(f"config_overrides[{i}]: {item!r} is not a Hydra override KEY=VALUE")
+        if "=" not in item and not item.strip().startswith("~"):
+            raise ModelSetupError(f"config_overrides[{i}]: {item!r} has no '='; write KEY=VALUE")
+        out.append(item.strip())
+    return out
+
+
+def _override_key(item: str) -> str:
+    return item.split("=", 1)[0].lstrip("+~")
+
+
+def merge_overrides(defaults: Sequence[str], overrides: Sequence[str]) -> List[str]:
+    """``defaults`` then ``overrides``; an override drops the default of the same key."""
+    keys = {_override_key(o) for o in overrides}
+    return [d for d in defaults if _override_key(d) not in keys] + list(overrides)
+
+
+def state_dict_summary(message: str) -> str:
+    """``N missing keys (e.g. a), M unexpected keys (e.g. b)`` of torch's load error."""
+    parts = []
+    for label in ("Missing", "Unexpected"):
+        found = re.search(label + r" key\(s\) in state_dict: (.*?)\.\s*(\n|$)", message)
+        if found:
+            keys = re.findall(r'"([^"]+)"', found.group(1))
+            parts.append(f"{len(keys)} {label.lower()} keys, e.g. {keys[0] if keys else '?'}")
+    if parts:
+        return "; ".join(parts)
+    return message.strip().splitlines()[-1].strip() if message.strip() else "load_state_dict failed"
 
 
 def share_gpu_with_torch() -> bool:

@@ -32,9 +32,7 @@ aspect ratio, patch 14; ``resize=False`` makes a size that is not a bucket an er
 from __future__ import annotations
 
 import contextlib
-import json
 import os
-import re
 import warnings
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
@@ -63,7 +61,15 @@ from models.adapters._common import (
     assemble_reconstruction,
     to_jax,
 )
-from models.adapters._setup import coerce_options, offline_hubs, parse_bool, share_gpu_with_torch
+from models.adapters._setup import (
+    coerce_options,
+    merge_overrides,
+    offline_hubs,
+    parse_bool,
+    parse_overrides,
+    share_gpu_with_torch,
+    state_dict_summary,
+)
 from models.bridge import import_torch
 from models.errors import ImageSizeError, ModelSetupError, UpstreamOutputError
 from models.weights import entry, require_weights
@@ -89,68 +95,6 @@ LOCAL_OVERRIDES = (
     "model/task=images_only",
     "model.encoder.uses_torch_hub=false",
 )
-_OVERRIDE = re.compile(r"^[+~]{0,2}[A-Za-z_][\w./@-]*(=.*)?$")
-#: A comma that starts the next ``KEY=`` of a one-string override list.
-_NEXT_KEY = re.compile(r",(?=\s*[+~]{0,2}[A-Za-z_][\w./@-]*=)")
-
-
-def parse_overrides(value: Any) -> List[str]:
-    """Hydra overrides from a list, a JSON list string or ``"KEY=VALUE,KEY=VALUE"``.
-
-    In the one-string form a comma splits only where a new ``KEY=`` follows, so a
-    value with commas (``x=[1,2]``) stays whole. Each item must look like
-    ``KEY=VALUE`` (``+``/``++``/``~`` prefixes allowed; ``~KEY`` alone deletes).
-    """
-    if value is None:
-        return []
-    if isinstance(value, str):
-        text = value.strip()
-        if not text:
-            return []
-        if text.startswith("["):
-            try:
-                items = json.loads(text)
-            except json.JSONDecodeError as exc:
-                raise ModelSetupError(f"config_overrides: {value!r} is not a JSON list ({exc.msg})") from None
-        else:
-            items = _NEXT_KEY.split(text)
-    elif isinstance(value, (list, tuple)):
-        items = list(value)
-    else:
-        raise ModelSetupError(f"config_overrides: expected a list of KEY=VALUE strings, got {type(value).__name__}")
-    out = []
-    for i, item in enumerate(items):
-        if not isinstance(item, str) or not _OVERRIDE.match(item.strip()):
-            raise ModelSetupError(f"config_overrides[{i}]: {item!r} is not a Hydra override KEY=VALUE")
-        if "=" not in item and not item.strip().startswith("~"):
-            raise ModelSetupError(f"config_overrides[{i}]: {item!r} has no '='; write KEY=VALUE")
-        out.append(item.strip())
-    return out
-
-
-def _override_key(item: str) -> str:
-    return item.split("=", 1)[0].lstrip("+~")
-
-
-def merge_overrides(defaults: Sequence[str], overrides: Sequence[str]) -> List[str]:
-    """``defaults`` then ``overrides``; an override drops the default of the same key."""
-    keys = {_override_key(o) for o in overrides}
-    return [d for d in defaults if _override_key(d) not in keys] + list(overrides)
-
-
-def _state_dict_summary(message: str) -> str:
-    """``N missing keys (e.g. a), M unexpected keys (e.g. b)`` of torch's load error."""
-    parts = []
-    for label in ("Missing", "Unexpected"):
-        found = re.search(label + r" key\(s\) in state_dict: (.*?)\.\s*(\n|$)", message)
-        if found:
-            keys = re.findall(r'"([^"]+)"', found.group(1))
-            parts.append(f"{len(keys)} {label.lower()} keys, e.g. {keys[0] if keys else '?'}")
-    if parts:
-        return "; ".join(parts)
-    return message.strip().splitlines()[-1].strip() if message.strip() else "load_state_dict failed"
-
-
 @dataclass(frozen=True)
 class InferOptions:
     """Keyword arguments passed to ``MapAnything.infer`` (upstream names and defaults).
@@ -341,7 +285,7 @@ class MapAnythingReconstructor:
                     raise
                 raise ModelSetupError(
                     f"checkpoint: {ckpt} does not fit the model built from {hydra_config} "
-                    f"({_state_dict_summary(str(exc))}); is it the {weights!r} checkpoint and are "
+                    f"({state_dict_summary(str(exc))}); is it the {weights!r} checkpoint and are "
                     "config_overrides right? (strict=false loads it anyway, leaving those weights random)"
                 ) from None
         return cls(model, device=dev, **opts)
