@@ -1,33 +1,25 @@
 """lexisg_jax: a JAX-functional, differentiable back end for LEXI-SG.
 
-The public API, re-exported here. The Lie group, graph pytrees and errors load with the
-package; the optimiser, mapper, metrics and I/O load on first use (``lexisg_jax.optimize``
-imports :mod:`lexisg_jax.optim` then), so ``import lexisg_jax`` stays light.
+The public API, re-exported here. Only the error type loads with the package; the Lie
+group, graph pytrees, optimiser, mapper, metrics and I/O load on first use
+(``lexisg_jax.optimize`` imports :mod:`lexisg_jax.optim` then), so ``import lexisg_jax``
+(and ``lexisg --help``) loads no JAX.
 """
 
 from importlib import import_module
 from typing import Any
 
-from .alignment import umeyama
 from .errors import LexisgError
-from .graph import (
-    EdgeKind,
-    RoomEdges,
-    RoomPoseGraph,
-    add_edge,
-    add_room,
-    capacity_bucket,
-    make_room_graph,
-    merge_rooms,
-    pad_graph,
-    remove_rooms,
-    stack_graphs,
-    unstack_graphs,
-)
-from .sim3 import Sim3
 
-#: name -> submodule that defines it (imported on first access)
+#: name -> submodule that defines it (imported on first access: ``import lexisg_jax``
+#: and the ``lexisg`` command line load no JAX until something needs it)
 _LAZY = {
+    "umeyama": "alignment",
+    "Sim3": "sim3",
+    **{name: "graph" for name in (
+        "EdgeKind", "RoomEdges", "RoomPoseGraph", "add_edge", "add_room", "capacity_bucket",
+        "make_room_graph", "merge_rooms", "pad_graph", "remove_rooms", "stack_graphs",
+        "unstack_graphs")},
     "optimize": "optim",
     "cost": "optim",
     "OptimizerConfig": "optim",
@@ -54,26 +46,7 @@ _LAZY = {
     "load_map": "export",
 }
 
-__all__ = sorted(
-    [
-        "EdgeKind",
-        "LexisgError",
-        "RoomEdges",
-        "RoomPoseGraph",
-        "Sim3",
-        "add_edge",
-        "add_room",
-        "capacity_bucket",
-        "make_room_graph",
-        "merge_rooms",
-        "pad_graph",
-        "remove_rooms",
-        "stack_graphs",
-        "umeyama",
-        "unstack_graphs",
-        *_LAZY,
-    ]
-)
+__all__ = sorted(["LexisgError", *_LAZY])
 
 
 def __getattr__(name: str) -> Any:

@@ -11,22 +11,28 @@
   installed (returns False otherwise).
 
 ``align`` (Sim3 parameters ``(8,)``, e.g. the ATE alignment estimate -> ground
-truth) is applied to every estimated position so both trajectories share a frame.
+truth, whose z is up) is applied to every estimated position so both trajectories
+share a frame. Without it the map is turned by :func:`top_down_rotation` so that its
+estimated up (:attr:`MapResult.up`, the floor planes of the rooms, see
+:mod:`lexisg_jax.gravity`) points out of the picture: the view is along gravity, a
+floor plan, with or without ground truth.
 """
 
 from __future__ import annotations
 
+import textwrap
 from os import PathLike
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Callable, Optional, Sequence
 
 import numpy as onp
 
 from .graph import EdgeKind
+from .gravity import top_down_rotation
 from .mapper.state import MapResult
 from .sim3 import Sim3
 
-__all__ = ["log_rerun", "plot_timeline", "plot_top_down"]
+__all__ = ["log_rerun", "plot_timeline", "plot_top_down", "top_down_axis"]
 
 
 def _pyplot():
@@ -38,10 +44,25 @@ def _pyplot():
     return plt
 
 
-def _apply(align: Optional[onp.ndarray], pts: onp.ndarray) -> onp.ndarray:
-    if align is None or pts.shape[0] == 0:
-        return pts
-    return onp.asarray(Sim3(onp.asarray(align, onp.float64)).apply(onp.asarray(pts, onp.float64)))
+def _view(result: MapResult, align: Optional[onp.ndarray]) -> Callable[[onp.ndarray], onp.ndarray]:
+    """World points -> picture frame (x, y drawn; z is up, out of the picture)."""
+    if align is not None:
+        sim = Sim3(onp.asarray(align, onp.float64))
+        return lambda pts: pts if pts.shape[0] == 0 else onp.asarray(sim.apply(onp.asarray(pts, onp.float64)))
+    rot = top_down_rotation(result.up)
+    return lambda pts: onp.asarray(pts, onp.float64) @ rot.T
+
+
+def top_down_axis(result: MapResult, align: Optional[onp.ndarray] = None) -> onp.ndarray:
+    """``(3,)`` the world direction :func:`plot_top_down` shows pointing out of the
+    picture (the picture looks along its negative): the map's estimated up, or with
+    ``align`` the direction that alignment takes to ``+z``."""
+    if align is not None:
+        rot = onp.asarray(Sim3(onp.asarray(align, onp.float64)).as_matrix())[:3, :3]
+        rot = rot / onp.cbrt(onp.linalg.det(rot))
+    else:
+        rot = top_down_rotation(result.up)
+    return rot.T @ onp.array([0.0, 0.0, 1.0])
 
 
 def _room_colors(n: int):
@@ -60,13 +81,14 @@ def plot_top_down(
 ) -> Path:
     """Write the top-down map PNG; returns the path."""
     plt = _pyplot()
+    view = _view(result, align)
     rooms = result.live_rooms()
     colors = _room_colors(len(rooms))
     fig, ax = plt.subplots(figsize=(11, 8), dpi=110)
     centres = {}
     rng = onp.random.default_rng(0)
     for c, room in zip(colors, rooms):
-        pts = _apply(align, result.room_points_world(room))
+        pts = view(result.room_points_world(room))
         if pts.shape[0] > max_points_per_room:
             pts = pts[rng.choice(pts.shape[0], max_points_per_room, replace=False)]
         if pts.shape[0]:
@@ -85,7 +107,7 @@ def plot_top_down(
         ax.plot([a[0], b[0]], [a[1], b[1]], ls="--" if loop else "-", lw=2.0 if not loop else 1.6,
                 color="crimson" if loop else "k", alpha=0.8, label=None if label in drawn else label)
         drawn.add(label)
-    extent = [onp.concatenate([_apply(align, result.room_points_world(r)) for r in rooms])
+    extent = [onp.concatenate([view(result.room_points_world(r)) for r in rooms])
               if rooms else onp.zeros((0, 3))]
     if gt_positions is not None and len(gt_positions):
         gt = onp.asarray(gt_positions)
@@ -93,7 +115,7 @@ def plot_top_down(
         extent.append(gt)
     kf_ids, _, poses = result.keyframes()
     if poses.shape[0]:
-        est = _apply(align, poses[:, 4:7])
+        est = view(poses[:, 4:7])
         extent.append(est)
         # Break the line where frames are missing (a failed room), rather than jump.
         gap = onp.flatnonzero(onp.diff(kf_ids) > 2 * max(result.config.overlap, 5)) + 1
@@ -102,16 +124,19 @@ def plot_top_down(
     first = True
     for room in rooms:
         for k in range(room.objects.count):
-            c = _apply(align, result.object_pose_world(room, k)[None, 4:7])[0]
+            c = view(result.object_pose_world(room, k)[None, 4:7])[0]
             ax.scatter([c[0]], [c[1]], marker="^", s=28, color="darkgreen", zorder=5,
                        label="object centroid" if first else None)
             ax.annotate(room.objects.labels[k], c[:2], fontsize=6, color="darkgreen",
                         xytext=(3, 3), textcoords="offset points")
             first = False
     failed = result.failed_rooms()
+    bottom = 0.0
     if failed:
-        ax.text(0.01, 0.01, "failed rooms: " + ", ".join(f"R{r.id} ({r.reason[:40]})" for r in failed),
-                transform=ax.transAxes, fontsize=7, color="crimson", va="bottom")
+        note = "\n".join(textwrap.fill(f"failed room R{r.id}: {r.reason}", 110, subsequent_indent="    ")
+                         for r in failed)
+        fig.text(0.01, 0.005, note, fontsize=7, color="crimson", va="bottom", ha="left")
+        bottom = min(0.4, 0.01 + 0.016 * (note.count("\n") + 1))
     allxy = onp.concatenate([e[:, :2] for e in extent if e.shape[0]]) if any(e.shape[0] for e in extent) else None
     if allxy is not None:
         lo, hi = onp.percentile(allxy, 0.5, axis=0), onp.percentile(allxy, 99.5, axis=0)
@@ -119,14 +144,15 @@ def plot_top_down(
         ax.set_xlim(lo[0] - pad, hi[0] + pad)
         ax.set_ylim(lo[1] - pad, hi[1] + pad)
     ax.set_aspect("equal", adjustable="box")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
+    unit = "m" if align is not None else "map units; up = estimated gravity"
+    ax.set_xlabel(f"x ({unit})")
+    ax.set_ylabel(f"y ({unit})")
     ax.set_title(title)
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, markerscale=2, borderaxespad=0.0)
     ax.grid(alpha=0.3)
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0.0, bottom, 1.0, 1.0))
     fig.savefig(out)
     plt.close(fig)
     return out

@@ -126,6 +126,9 @@ class RoomObjects:
     def count(self) -> int:
         return int(self.poses.shape[0])
 
+    def __repr__(self) -> str:
+        return f"RoomObjects({self.count} objects: {', '.join(self.labels)}; {self.points.shape[0]} points)"
+
     def object_points(self, k: int) -> onp.ndarray:
         """``(P_k, 3)`` points of object ``k`` (room frame)."""
         return self.points[self.point_object == k]

@@ -15,6 +15,7 @@ from typing import Dict, List, Optional, Tuple
 import numpy as onp
 
 from ..graph import EdgeKind, RoomPoseGraph
+from ..gravity import MapUp, estimate_map_up, estimate_room_up, quat_wxyz_to_matrix
 from ..sim3 import Sim3
 from .config import MapperConfig
 from .objects import RoomObjects, empty_room_objects
@@ -77,6 +78,12 @@ class RoomRecord:
     def live(self) -> bool:
         return self.status == RoomStatus.OK
 
+    def __repr__(self) -> str:
+        why = f", reason={self.reason!r}" if self.reason else ""
+        return (f"RoomRecord(id={self.id}, status={self.status!r}, frames={self.frame_ids.size}, "
+                f"segment={tuple(self.segment)}, points={self.points.shape[0]}, "
+                f"objects={self.objects.count}{why})")
+
 
 @dataclasses.dataclass
 class EdgeRecord:
@@ -102,6 +109,10 @@ class EdgeRecord:
     note: str = ""
     """Why a weak edge was used, if it was."""
     live: bool = True
+
+    def __repr__(self) -> str:
+        return (f"EdgeRecord({self.a}->{self.b}, {self.kind_name}, live={self.live}, "
+                f"pairs={self.pair_valid.size}, inliers={self.inliers})")
 
     @property
     def kind_name(self) -> str:
@@ -182,6 +193,40 @@ class MapResult:
     timing: Timing
     optimizer_log: List[Dict[str, float]]
     object_feature_dim: int = 0
+    saved_up: Optional[onp.ndarray] = dataclasses.field(default=None, repr=False)
+    """``(3,)`` up read back by ``load_map`` (None: estimated from the rooms on demand)."""
+
+    def __repr__(self) -> str:
+        return (f"MapResult({len(self.live_rooms())} live rooms of {len(self.rooms)}, "
+                f"{sum(r.objects.count for r in self.live_rooms())} objects, "
+                f"{len(self.live_edges())} live edges, {len(self.log.get('frame_id', ()))} frames, "
+                f"mode={self.config.mode!r})")
+
+    # --- gravity ---------------------------------------------------------------------
+    def gravity(self) -> Optional[MapUp]:
+        """The up estimate of every live room and of the map (:mod:`lexisg_jax.gravity`),
+        computed from the current room poses on first use and cached."""
+        key = (tuple(r.id for r in self.live_rooms()), onp.asarray(self.graph.poses.wxyz_xyz_logs).tobytes())
+        cached = self.__dict__.get("_gravity")
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        ups, rots = {}, {}
+        for room in self.live_rooms():
+            est = estimate_room_up(room.points, room.local_poses)
+            if est is not None:
+                ups[room.id] = est
+                rots[room.id] = quat_wxyz_to_matrix(self.room_pose(room)[:4])
+        value = estimate_map_up(ups, rots)
+        self.__dict__["_gravity"] = (key, value)
+        return value
+
+    @property
+    def up(self) -> Optional[onp.ndarray]:
+        """``(3,)`` the map's up direction in the world frame (None without a live room)."""
+        if self.saved_up is not None:
+            return onp.asarray(self.saved_up, onp.float64)
+        g = self.gravity()
+        return None if g is None else g.up
 
     # --- rooms -------------------------------------------------------------------
     def live_rooms(self) -> List[RoomRecord]:
