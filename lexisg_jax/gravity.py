@@ -58,14 +58,11 @@ class MapUp:
 
 def quat_wxyz_to_matrix(q: onp.ndarray) -> onp.ndarray:
     """``(..., 3, 3)`` rotations of ``(..., 4)`` wxyz quaternions (normalised first)."""
+    from scipy.spatial.transform import Rotation
+
     q = onp.asarray(q, onp.float64)
-    q = q / onp.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = onp.moveaxis(q, -1, 0)
-    return onp.stack([
-        onp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        onp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        onp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
+    flat = Rotation.from_quat(q.reshape(-1, 4)[:, [1, 2, 3, 0]]).as_matrix()
+    return flat.reshape(q.shape[:-1] + (3, 3))
 
 
 def _unit(v: onp.ndarray) -> onp.ndarray:

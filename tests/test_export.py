@@ -57,7 +57,9 @@ def _leaves(obj, prefix=""):
 def test_scene_graph_save_load_gives_identical_arrays(result, tmp_path):
     save_map(result, tmp_path / "sg")
     back = load_map(tmp_path / "sg")
-    want = _leaves(dataclasses.replace(result, rooms=[dataclasses.replace(r, images=None) for r in result.rooms]))
+    assert back.saved_up is not None and onp.array_equal(back.up, result.up)  # the up vector is recorded
+    want = _leaves(dataclasses.replace(result, saved_up=result.up,
+                                       rooms=[dataclasses.replace(r, images=None) for r in result.rooms]))
     got = _leaves(back)
     assert set(want) == set(got)
     arrays = 0

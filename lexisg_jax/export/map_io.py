@@ -4,7 +4,9 @@ Format: a folder with
 
 * ``scene_graph.json``: the structure (format version, mapper config, every room
   record's scalar fields and status / reason, every edge record's scalars, object
-  labels and track ids, timings, the optimiser log);
+  labels and track ids, timings, the optimiser log, and ``up``: the map's estimated
+  gravity-up, world frame, with each room's in its ``rooms`` entry, room frame, and its
+  source, see :mod:`lexisg_jax.gravity`);
 * ``scene_graph.npz``: every array, stored with its dtype (lossless): the room
   graph (``graph/...``), per room ``rooms/<id>/<field>`` (frame ids, local poses,
   points, colours, features, boundary depths, objects), per edge
@@ -71,6 +73,8 @@ def save_map(result: MapResult, directory: str | PathLike, include_images: bool 
     ):
         arrays[name] = onp.asarray(value)
     rooms = []
+    gravity = result.gravity() if result.saved_up is None else None
+    room_ups = gravity.rooms if gravity is not None else {}
     for r in result.rooms:
         base = f"rooms/{r.id}/"
         for name in _ROOM_ARRAYS:
@@ -91,6 +95,8 @@ def save_map(result: MapResult, directory: str | PathLike, include_images: bool 
             "has_images": bool(include_images and r.images is not None),
             "object_labels": list(r.objects.labels),
             "object_track_ids": [list(t) for t in r.objects.track_ids],
+            **({"up": [float(v) for v in room_ups[r.id].up], "up_source": room_ups[r.id].source}
+               if r.id in room_ups else {}),
         })
     edges = []
     for k, e in enumerate(result.edges):
@@ -109,6 +115,7 @@ def save_map(result: MapResult, directory: str | PathLike, include_images: bool 
         "timing": dataclasses.asdict(result.timing),
         "optimizer_log": result.optimizer_log,
         "object_feature_dim": result.object_feature_dim,
+        "up": None if result.up is None else [float(v) for v in result.up],
     }
     (out / JSON_NAME).write_text(json.dumps(meta, indent=1), encoding="utf-8")
     onp.savez_compressed(out / NPZ_NAME, **arrays)
@@ -183,4 +190,5 @@ def load_map(directory: str | PathLike) -> MapResult:
         config=_config_from(meta["config"]), graph=graph, rooms=rooms, edges=edges, log=log,
         timing=Timing(**meta["timing"]), optimizer_log=meta["optimizer_log"],
         object_feature_dim=int(meta["object_feature_dim"]),
+        saved_up=None if meta.get("up") is None else onp.asarray(meta["up"], onp.float64),
     )

@@ -14,7 +14,9 @@ Layout of the :class:`spark_dsg.DynamicSceneGraph`:
   ``transition`` / ``loop_closure``; two edges between the same rooms are one
   Spark-DSG edge, which is undirected and unique per pair), and room-object for
   every object (parent).
-* Graph metadata: ``{"source": "lexisg_jax", "failed_rooms": {id: reason}}``.
+* Graph metadata: ``{"source": "lexisg_jax", "failed_rooms": {id: reason}, "up": [x, y, z]}``
+  (``up``: the map's estimated gravity-up in the world frame, :mod:`lexisg_jax.gravity`;
+  empty without a live room).
 
 ``spark_dsg`` is imported lazily: only this module needs it.
 """
@@ -112,6 +114,7 @@ def to_spark_dsg(result: MapResult) -> Tuple[Any, Dict[str, int]]:
     graph.metadata.add({
         "source": "lexisg_jax",
         "failed_rooms": {str(r.id): r.reason for r in result.failed_rooms()},
+        "up": [] if result.up is None else [float(v) for v in result.up],
     })
     return graph, counts
 

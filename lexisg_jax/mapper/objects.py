@@ -48,13 +48,18 @@ from ..sim3 import Sim3
 
 __all__ = [
     "ObjectConfig",
+    "ObjectEntry",
+    "apply_params",
     "RoomObjects",
     "associate_tracklets",
     "empty_room_objects",
     "lift_objects",
+    "majority_label",
     "mask_iou",
+    "pack_objects",
     "principal_pose",
     "voxel_downsample",
+    "weighted_feature",
 ]
 
 
@@ -78,6 +83,14 @@ class ObjectConfig:
     """Outlier cut in median absolute deviations of the distance to the median."""
     max_depth: float = float("inf")
     """Ignore pixels deeper than this (room units)."""
+    fuse_across_rooms: bool = True
+    """After the final optimisation, fuse objects seen from several rooms or visits
+    (:mod:`lexisg_jax.mapper.object_fusion`)."""
+    fuse_radius: float = 0.1
+    """Two objects overlap where their points come within this distance (map units)."""
+    fuse_overlap: float = 0.3
+    """Fuse two same-label objects when this fraction of either one's points lies
+    within ``fuse_radius`` of the other's."""
 
     def __post_init__(self) -> None:
         if not 0.0 < self.iou_threshold <= 1.0:
@@ -94,6 +107,10 @@ class ObjectConfig:
             raise field_error("outlier_mad", None, f"{self.outlier_mad} must be positive")
         if not self.max_depth > 0:
             raise field_error("max_depth", None, f"{self.max_depth} must be positive")
+        if not self.fuse_radius > 0:
+            raise field_error("fuse_radius", None, f"{self.fuse_radius} must be positive")
+        if not 0.0 < self.fuse_overlap <= 1.0:
+            raise field_error("fuse_overlap", None, f"{self.fuse_overlap} not in (0, 1]")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -287,16 +304,17 @@ def _sim3_params_np(poses: Sim3) -> onp.ndarray:
     return onp.asarray(poses.wxyz_xyz_logs, onp.float64).reshape(-1, 8)
 
 
-def _apply_params(params: onp.ndarray, pts: onp.ndarray) -> onp.ndarray:
-    """``s R p + t`` for one Sim3 parameter vector (wxyz, xyz, log s)."""
-    w, x, y, z = params[:4] / onp.linalg.norm(params[:4])
-    rot = onp.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+def apply_params(params: onp.ndarray, pts: onp.ndarray, inverse: bool = False) -> onp.ndarray:
+    """``s R p + t`` for one Sim3 parameter vector (wxyz, xyz, log s) on the host
+    (float64 numpy: no JAX dispatch or per-shape compile); ``inverse``: its inverse
+    ``R^T (p - t) / s``."""
+    from scipy.spatial.transform import Rotation
+
+    params = onp.asarray(params, onp.float64)
+    pts = onp.asarray(pts, onp.float64).reshape(-1, 3)
+    rot = Rotation.from_quat(params[[1, 2, 3, 0]]).as_matrix()
+    if inverse:
+        return ((pts - params[4:7]) @ rot) * onp.exp(-params[7])
     return onp.exp(params[7]) * pts @ rot.T + params[4:7]
 
 
@@ -374,7 +392,7 @@ def lift_objects(
         k_inv = onp.linalg.inv(intr[r])
         uv1 = onp.stack([cols[ok], rows[ok], onp.ones(int(ok.sum()))], axis=1)
         cam = (uv1 @ k_inv.T) * d[ok][:, None]
-        pts_all.append(_apply_params(poses[r], cam))
+        pts_all.append(apply_params(poses[r], cam))
         inst_all.append(m[ok].astype(onp.int64) - 1)
         frame_all.append(onp.full(int(ok.sum()), s_i, onp.int64))
     if not pts_all:
@@ -385,9 +403,7 @@ def lift_objects(
     group_of = group[inst_of]
     track_ids = onp.asarray(masks.track_ids).tolist()
 
-    out_poses, out_feats, out_labels, out_aabb, out_ext, out_nf, out_tracks = ([] for _ in range(7))
-    out_pts: List[onp.ndarray] = []
-    out_owner: List[onp.ndarray] = []
+    entries: List[ObjectEntry] = []
     for g in range(n_groups):
         sel = group_of == g
         if not sel.any():
@@ -402,34 +418,57 @@ def lift_objects(
             continue
         members = onp.flatnonzero(group == g)
         pix = onp.bincount(inst_of[sel], minlength=feats.shape[0])[members].astype(onp.float64)
-        mean = (pix[:, None] * feats[members]).sum(axis=0) / max(pix.sum(), 1.0)
-        mean = mean / max(onp.linalg.norm(mean), 1e-12)
         votes: Dict[str, float] = {}
         for k, c in zip(members.tolist(), pix.tolist()):
             votes[masks.labels[k]] = votes.get(masks.labels[k], 0.0) + c
-        label = sorted(votes.items(), key=lambda kv: (-kv[1], kv[0]))[0][0]
-        centroid, rot, ext = principal_pose(cloud)
-        k_out = len(out_poses)
-        out_poses.append(onp.concatenate([_rotation_to_wxyz(rot), centroid, [0.0]]))
-        out_feats.append(mean)
-        out_labels.append(label)
-        out_aabb.append(onp.stack([cloud.min(axis=0), cloud.max(axis=0)]))
-        out_ext.append(ext)
-        out_nf.append(nf)
-        out_tracks.append(tuple(int(track_ids[k]) for k in members))
-        out_pts.append(cloud)
-        out_owner.append(onp.full(cloud.shape[0], k_out, onp.int64))
-    if not out_poses:
-        return empty_room_objects(dim)
+        entries.append(ObjectEntry(
+            cloud=cloud, feature=weighted_feature(feats[members], pix), label=majority_label(votes),
+            num_frames=nf, track_ids=tuple(int(track_ids[k]) for k in members)))
+    return pack_objects(entries, dim)
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectEntry:
+    """One object before packing: its cloud (room frame) and attributes."""
+
+    cloud: onp.ndarray
+    feature: onp.ndarray
+    label: str
+    num_frames: int
+    track_ids: Tuple[int, ...]
+
+
+def weighted_feature(features: onp.ndarray, weights: onp.ndarray) -> onp.ndarray:
+    """The ``weights``-weighted mean of unit ``features`` ``(n, D)``, renormalised."""
+    w = onp.asarray(weights, onp.float64)
+    mean = (w[:, None] * onp.asarray(features, onp.float64)).sum(axis=0) / max(w.sum(), 1.0)
+    return mean / max(onp.linalg.norm(mean), 1e-12)
+
+
+def majority_label(votes: Dict[str, float]) -> str:
+    """The label with the most votes (ties: alphabetically first)."""
+    return sorted(votes.items(), key=lambda kv: (-kv[1], kv[0]))[0][0]
+
+
+def pack_objects(entries: Sequence[ObjectEntry], feature_dim: int) -> RoomObjects:
+    """:class:`RoomObjects` of ``entries`` (pose = centroid + principal axes, scale 1)."""
+    if not entries:
+        return empty_room_objects(feature_dim)
+    poses, aabb, ext = [], [], []
+    for e in entries:
+        centroid, rot, extent = principal_pose(e.cloud)
+        poses.append(onp.concatenate([_rotation_to_wxyz(rot), centroid, [0.0]]))
+        aabb.append(onp.stack([e.cloud.min(axis=0), e.cloud.max(axis=0)]))
+        ext.append(extent)
     return RoomObjects(
-        poses=onp.asarray(out_poses),
-        features=onp.asarray(out_feats),
-        labels=tuple(out_labels),
-        aabb=onp.asarray(out_aabb),
-        extents=onp.asarray(out_ext),
-        num_frames=onp.asarray(out_nf, onp.int64),
-        track_ids=tuple(out_tracks),
-        points=onp.concatenate(out_pts),
-        point_object=onp.concatenate(out_owner),
+        poses=onp.asarray(poses),
+        features=onp.asarray([e.feature for e in entries]),
+        labels=tuple(e.label for e in entries),
+        aabb=onp.asarray(aabb),
+        extents=onp.asarray(ext),
+        num_frames=onp.asarray([e.num_frames for e in entries], onp.int64),
+        track_ids=tuple(e.track_ids for e in entries),
+        points=onp.concatenate([e.cloud for e in entries]),
+        point_object=onp.concatenate([onp.full(e.cloud.shape[0], k, onp.int64) for k, e in enumerate(entries)]),
     )
 

@@ -18,7 +18,7 @@ from ..graph import EdgeKind, RoomPoseGraph
 from ..gravity import MapUp, estimate_map_up, estimate_room_up, quat_wxyz_to_matrix
 from ..sim3 import Sim3
 from .config import MapperConfig
-from .objects import RoomObjects, empty_room_objects
+from .objects import RoomObjects, apply_params, empty_room_objects
 
 __all__ = [
     "EdgeRecord",
@@ -309,4 +309,4 @@ class MapResult:
 def _apply(params: onp.ndarray, points: onp.ndarray) -> onp.ndarray:
     if points.shape[0] == 0:
         return points.reshape(0, 3)
-    return onp.asarray(Sim3(onp.asarray(params, onp.float64)).apply(onp.asarray(points, onp.float64)))
+    return apply_params(params, points)

@@ -32,6 +32,9 @@ jitted call does both). On a trigger the open segment is finalised:
 5. **Objects** (III.F) for the finalised room (:mod:`lexisg_jax.mapper.objects`).
 6. **Global optimisation** (III.G) of the room pose graph after each room and at the
    end (:func:`lexisg_jax.optim.optimize`).
+7. **Object fusion** at the end, after the final optimisation: same-label objects that
+   overlap in 3D, seen from several rooms or visits, become one object in the room
+   that contains it (:mod:`lexisg_jax.mapper.object_fusion`).
 
 Memory: the open segment keeps at most ``buffer_factor * max_batch`` images (older
 middle frames are thinned by half when that is exceeded); finalised rooms keep their
@@ -80,6 +83,7 @@ from ..room_batches import subsample_segment
 from ..sim3 import Sim3
 from ..transition_edges import EdgeFusionParams, estimate_transition_edge
 from .config import MapperConfig
+from .object_fusion import fuse_map_objects
 from .objects import empty_room_objects, lift_objects, voxel_downsample
 from .state import EdgeRecord, FrameLog, MapResult, RoomRecord, RoomStatus, Timing, compose_params
 
@@ -387,6 +391,7 @@ class StreamingMapper:
                 if self._segment.new > 0:
                     self._close_segment(closed=False)
                 self._optimize(final=True)
+                self._fuse_objects()
                 self._finished = True
         return self.result()
 
@@ -797,6 +802,16 @@ class StreamingMapper:
         except Exception as err:
             record.objects = empty_room_objects()
             record.reason = f"objects skipped: segmenter/lifting raised {type(err).__name__}: {err}"
+
+    def _fuse_objects(self) -> None:
+        """One object per object across rooms and revisits, at the final poses."""
+        cfg = self.config.objects
+        if self.segmenter is None or not self.config.lift_objects or not cfg.fuse_across_rooms:
+            return
+        fused = fuse_map_objects(self.result(), cfg)
+        for record in self.rooms:
+            if record.id in fused:
+                record.objects = fused[record.id]
 
     def _leaf_edge(self, edge: EdgeRecord) -> bool:
         """The edge's target room has no other live edge and sits at the composed pose."""
