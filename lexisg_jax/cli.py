@@ -12,9 +12,22 @@ Exit codes
 Front ends for ``run`` are named (``--reconstructor``, ``--cues``, ``--segmenter``) and
 built lazily by name, so a missing torch or upstream package is a one-line error only
 when that front end is asked for. ``simulated`` works on a ``lexisg-rgbd`` dataset
-folder (it needs the ground truth); the model names are those of
-the ``lexisg_jax.front_ends`` entry points (:mod:`lexisg_jax.plugins`) and take ``--<role>-opt KEY=VALUE`` options passed to
-their ``from_local`` (for example ``checkpoint=/path/model.pth``).
+folder (it needs the ground truth), or on an image folder / video of a dataset's frames
+with ``--simulated-source DATASET`` (the map then has no ground truth); injected
+failures are off unless ``--inject-failures``. The model names are those of the
+``lexisg_jax.front_ends`` entry points (:mod:`lexisg_jax.plugins`) and take
+``--<role>-opt KEY=VALUE`` options passed to their ``from_local`` (for example
+``checkpoint=/path/model.pth``).
+
+Responsiveness: this module imports no JAX or numpy at import time. ``demo``, ``run``
+and ``eval`` check their arguments, the output folder and the input files (every
+frame file's header and end, :mod:`lexisg_jax.io.frame_scan`) before loading JAX, so a
+mistake is reported in well under a second. A non-empty ``--out`` is refused unless
+``--overwrite`` is given, which removes the previous run's outputs first (and refuses
+a folder holding files lexisg does not write). ``run`` on a dataset with ground truth
+writes ``metrics.json``; the demo saves its dataset in ``OUT/dataset/`` and ``lexisg
+eval OUT`` scores against it with the very same ground truth (the dataset's
+``gt_cloud.ply``, poses and room boxes), so it prints the demo's numbers.
 
 XLA runs single-threaded (``XLA_FLAGS=--xla_cpu_multi_thread_eigen=false
 intra_op_parallelism_threads=1`` unless ``XLA_FLAGS`` is already set): the mapper's
@@ -28,6 +41,7 @@ so later runs start faster.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import json
 import os
@@ -35,7 +49,7 @@ import re
 import sys
 import time
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from .errors import LexisgError
 from .plugins import front_end_entry_points, load_front_end_entry
@@ -69,10 +83,13 @@ def enable_compilation_cache() -> Optional[str]:
     return where
 
 
-def _x64() -> None:
+def _heavy_start() -> None:
+    """Load JAX (float64, the compilation cache): called by a command once its cheap
+    checks of the arguments and input files have passed."""
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    enable_compilation_cache()
 
 
 # --- argument parsing -----------------------------------------------------------------
@@ -111,22 +128,37 @@ def _add_mapper_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--no-objects", action="store_true", help="skip object lifting")
 
 
+def _add_output_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the outputs of a previous run in --out (without it a non-empty --out is refused)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def _add_simulation_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("simulated front end")
+    g.add_argument("--noise", choices=("default", "zero"), default="default",
+                   help="simulated front-end noise (zero: the ground truth itself)")
+    g.add_argument("--inject-failures", action="store_true",
+                   help="let the simulated reconstructor fail batches on purpose (off by default)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="lexisg", description="LEXI-SG: room-based monocular 3D scene-graph mapping (JAX back end)")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
 
-    d = sub.add_parser("demo", help="synthetic apartment -> render -> map (simulated front end) -> outputs + metrics")
-    d.add_argument("--out", default="lexisg_demo", help="output folder (default ./lexisg_demo)")
+    d = sub.add_parser("demo", help="synthetic apartment -> dataset -> map (simulated front end) -> outputs + metrics")
+    d.add_argument("--out", default="lexisg_demo", help="output folder (default ./lexisg_demo); the rendered "
+                   "dataset goes to OUT/dataset/ ('lexisg eval OUT' scores against it)")
     d.add_argument("--rooms", type=_positive_int, default=4, help="rooms besides the corridor (3..12, default 4)")
     d.add_argument("--seed", type=int, default=1)
     d.add_argument("--width", type=_positive_int, default=160)
     d.add_argument("--height", type=_positive_int, default=120)
     d.add_argument("--fps", type=float, default=6.0, help="walkthrough frame rate (frames per second of walking)")
-    d.add_argument("--noise", choices=("default", "zero"), default="default", help="simulated front-end noise")
     d.add_argument("--baseline", action="store_true", help="also run the sliding-window baseline and compare ATE")
     d.add_argument("--rerun", action="store_true", help="also write a rerun recording (needs rerun-sdk)")
-    d.add_argument("--no-progress", action="store_true")
+    _add_simulation_options(d)
+    _add_output_options(d)
     _add_mapper_options(d)
 
     r = sub.add_parser("run", help="map a dataset folder, an image folder or a video")
@@ -136,14 +168,19 @@ def build_parser() -> argparse.ArgumentParser:
         r.add_argument(f"--{role}", default=default, help=f"{role} front end by name ('{SIMULATED}' or a model name)")
         r.add_argument(f"--{role}-opt", action="append", default=[], metavar="KEY=VALUE",
                        help=f"option for the {role}'s from_local (repeatable), e.g. checkpoint=PATH")
+    r.add_argument("--simulated-source", default=None, metavar="DATASET",
+                   help="dataset whose ground truth the simulated front ends read when INPUT is an image "
+                        "folder or video of its frames (the map itself then has no ground truth)")
     r.add_argument("--stride", type=_positive_int, default=1, help="keep every n-th video frame")
     r.add_argument("--max-frames", type=_positive_int, default=None)
-    r.add_argument("--no-progress", action="store_true")
+    _add_simulation_options(r)
+    _add_output_options(r)
     _add_mapper_options(r)
 
     e = sub.add_parser("eval", help="score a saved output folder against a dataset's ground truth")
     e.add_argument("output", help="output folder of 'lexisg run' or 'lexisg demo' (holds scene_graph/)")
-    e.add_argument("--gt", required=True, help="lexisg-rgbd dataset folder with the ground truth")
+    e.add_argument("--gt", default=None,
+                   help="lexisg-rgbd dataset folder with the ground truth (default: OUTPUT/dataset, the demo's)")
     e.add_argument("--json", action="store_true", help="print the scores as JSON")
 
     o = sub.add_parser("optimize", help="optimise a pose-graph file (g2o SE(3) or LEXISG Sim(3) text)")
@@ -215,7 +252,7 @@ def _model_front_end(name: str, role: str, options: Dict[str, Any]) -> Any:
         raise UserError(f"--{role} {name}: bad options ({err})") from None
 
 
-def _simulated(source: Any) -> Any:
+def _simulated() -> Any:
     try:
         return load_front_end_entry(SIMULATED)
     except (LexisgError, ImportError) as err:
@@ -226,7 +263,82 @@ def _print(msg: str = "") -> None:
     print(msg, flush=True)
 
 
-def _summary(result: Any, scores: Any = None, label: str = "") -> List[str]:
+#: Everything a run or demo writes into --out (what --overwrite may remove).
+OUTPUT_NAMES = ("scene_graph", "ply", "openlex3d", "keyframes.tum", "dsg.json", "metrics.json",
+                "map_top_down.png", "room_timeline.png", "map.rrd", "dataset")
+
+
+def _prepare_out(out: Path, overwrite: bool, inputs: Sequence[Path] = ()) -> None:
+    """Refuse a non-empty ``out`` unless ``overwrite``; then clear the previous outputs
+    (only names lexisg writes: a folder holding anything else is refused)."""
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out}: is a file, expected a folder")
+    for src in inputs:
+        if src.resolve() == out.resolve() or out.resolve() in src.resolve().parents:
+            raise UserError(f"--out {out}: holds the input {src}; write the outputs to another folder")
+    if out.is_dir() and any(out.iterdir()):
+        if not overwrite:
+            raise UserError(f"--out {out}: folder exists and is not empty; pass --overwrite to replace "
+                            "its previous outputs, or choose another folder")
+        foreign = sorted(p.name for p in out.iterdir() if p.name not in OUTPUT_NAMES)
+        if foreign:
+            raise UserError(f"--out {out}: --overwrite clears only lexisg outputs, but the folder also holds "
+                            f"{foreign[0]!r}" + (f" and {len(foreign) - 1} more" if len(foreign) > 1 else "")
+                            + "; choose another folder")
+        import shutil
+
+        for p in out.iterdir():
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            else:
+                p.unlink()
+    out.mkdir(parents=True, exist_ok=True)
+
+
+class _InjectionLog:
+    """Wraps a simulated reconstructor and notes the batches whose failure it injected."""
+
+    def __init__(self, reconstructor: Any) -> None:
+        self._inner = reconstructor
+        self.injected: List[frozenset] = []
+
+    def reconstruct(self, images: Any, frame_ids: Any) -> Any:
+        with_record = getattr(self._inner, "reconstruct_with_record", None)
+        if with_record is None:
+            return self._inner.reconstruct(images, frame_ids)
+        recon, record = with_record(images, frame_ids)
+        if getattr(record, "failed", False):
+            self.injected.append(frozenset(int(i) for i in record.frame_ids))
+        return recon
+
+    def relative_pose(self, images_p: Any, images_q: Any) -> Any:
+        return self._inner.relative_pose(images_p, images_q)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inner, name)
+
+
+def _simulated_front_end(source: Any, args: argparse.Namespace) -> Any:
+    """The simulated front end over ``source`` with the options' noise; injected failures
+    only with ``--inject-failures``. Returns ``(front end, reconstructor, note)``."""
+    sim = _simulated()
+    if args.noise == "zero":
+        noise = sim.SimulatedNoise.zero(seed=getattr(args, "seed", 0))
+        if args.inject_failures:
+            noise = dataclasses.replace(noise, failure_prob=sim.SimulatedNoise().failure_prob)
+    else:
+        noise = sim.SimulatedNoise(seed=getattr(args, "seed", 0))
+        if not args.inject_failures:
+            noise = dataclasses.replace(noise, failure_prob=0.0)
+    fe = sim.make_simulated_frontend(source, noise)
+    note = ""
+    if args.inject_failures:
+        note = (f"injected failures ON (--inject-failures): the simulated reconstructor fails a batch on purpose "
+                f"with probability {noise.failure_prob:g}; rooms marked 'injected' below failed that way")
+    return fe, _InjectionLog(fe.reconstructor), note
+
+
+def _summary(result: Any, scores: Any = None, label: str = "", injected: Sequence[frozenset] = ()) -> List[str]:
     rooms = result.live_rooms()
     failed = result.failed_rooms()
     lines = [
@@ -238,7 +350,10 @@ def _summary(result: Any, scores: Any = None, label: str = "") -> List[str]:
         f"(front end {result.timing.front_end:.1f} s excluded; optimiser {result.timing.optimizer:.1f} s)",
     ]
     for r in failed:
-        lines.append(f"  failed room {r.id} (frames {r.segment[0]}..{r.segment[1]}): {r.reason}")
+        why = r.reason
+        if frozenset(int(i) for i in r.frame_ids.tolist()) in set(injected):
+            why += " [injected on purpose by the simulated front end: --inject-failures]"
+        lines.append(f"  failed room {r.id} (frames {r.segment[0]}..{r.segment[1]}): {why}")
     if scores is not None:
         lines.append(f"ATE RMSE{label}: {scores.ate_rmse:.4f} m over {scores.keyframes} keyframes (Sim(3)-aligned, evo's method)")
         if scores.chamfer is not None:
@@ -248,24 +363,59 @@ def _summary(result: Any, scores: Any = None, label: str = "") -> List[str]:
     return lines
 
 
+def _finish(result: Any, out: Path, dataset: Any, progress: bool, title: str) -> Tuple[Any, Dict[str, Any], List[Path]]:
+    """Score (when ``dataset`` has ground truth), export and draw, with a step bar.
+    Returns ``(scores or None, written, pictures)``."""
+    from tqdm.auto import tqdm
+
+    from .export import export_all
+    from .mapper.evaluation import score_dataset
+    from .viz import plot_timeline, plot_top_down
+
+    steps = (["scoring against the ground truth"] if dataset is not None else []) + ["writing outputs", "drawing pictures"]
+    bar = tqdm(total=len(steps), desc="finishing", unit="step", disable=not progress,
+               bar_format="{desc}: {n}/{total} steps [{elapsed}]")
+    scores = None
+    if dataset is not None:
+        bar.set_description_str(f"finishing: {steps[0]}")
+        scores = score_dataset(result, dataset)
+        bar.update(1)
+    bar.set_description_str("finishing: writing outputs")
+    written = export_all(result, out)
+    bar.update(1)
+    bar.set_description_str("finishing: drawing pictures")
+    align = None if scores is None else scores.alignment
+    gt_positions = None if dataset is None else dataset.poses_c2w[:, :3, 3]
+    if scores is not None:
+        title += f", ATE {scores.ate_rmse:.3f} m"
+    figs = [
+        plot_top_down(result, out / "map_top_down.png", gt_positions=gt_positions, align=align,
+                      title=f"LEXI-SG map, top-down ({title})"),
+        plot_timeline(result, out / "room_timeline.png",
+                      gt_room_ids=None if dataset is None else dataset.room_ids,
+                      title="Room segmentation timeline"),
+    ]
+    bar.update(1)
+    bar.set_description_str("finishing")
+    bar.close()
+    return scores, written, figs
+
+
+def _outputs_line(out: Path, written: Dict[str, Any], figs: Sequence[Path], extra: Sequence[str] = ()) -> str:
+    return (f"outputs in {out}/: " + ", ".join(
+        [*extra, "scene_graph/", f"ply/ ({len(written['ply']['rooms'])} rooms, {len(written['ply']['objects'])} "
+         "objects, map.ply)", "keyframes.tum", "openlex3d/", *(["dsg.json"] if "spark_dsg" in written else []),
+         *(["metrics.json"] if (out / "metrics.json").is_file() else []), *(f.name for f in figs)]))
+
+
+def _write_metrics(out: Path, metrics: Dict[str, Any]) -> None:
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=1), encoding="utf-8")
+
+
 # --- commands ----------------------------------------------------------------------------
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    import numpy as onp
-    from tqdm.auto import tqdm
-
-    from .export import export_all
-    from .mapper.batch import map_sequence
-    from .mapper.evaluation import room_boxes_from, score_map
-    from .mapper.sliding_window import sliding_window_config
-    from .synthetic.camera import PinholeCamera
-    from .synthetic.floorplan import FloorPlanConfig
-    from .synthetic.sequence import CueThresholds, SyntheticSequence
-    from .synthetic.walkthrough import WalkthroughConfig, plan_walkthrough
-    from .synthetic.world import WorldConfig, make_world
-    from .viz import log_rerun, plot_timeline, plot_top_down
-
     import importlib.util
 
     missing = [pkg for mod, pkg in (("matplotlib", "matplotlib"), ("embreex", "embreex"))
@@ -279,9 +429,23 @@ def cmd_demo(args: argparse.Namespace) -> int:
         raise UserError("--width/--height: images must be at least 16 x 12 pixels")
     if not args.fps > 0:
         raise UserError(f"--fps {args.fps}: must be positive")
-    cfg = _mapper_config(args, fps=args.fps)
     out = Path(args.out)
+    _prepare_out(out, args.overwrite)
+    _heavy_start()
+    from .io.dataset import load_dataset, save_dataset
+    from .mapper.batch import map_sequence
+    from .mapper.evaluation import score_map
+    from .mapper.sliding_window import sliding_window_config
+    from .synthetic.camera import PinholeCamera
+    from .synthetic.floorplan import FloorPlanConfig
+    from .synthetic.sequence import CueThresholds, SyntheticSequence
+    from .synthetic.walkthrough import WalkthroughConfig, plan_walkthrough
+    from .synthetic.world import WorldConfig, make_world
+    from .viz import log_rerun
+
+    cfg = _mapper_config(args, fps=args.fps)
     t_start = time.perf_counter()
+    progress = not args.no_progress
     _print("LEXI-SG demo on a SIMULATED front end: a procedural apartment rendered by ray casting; the")
     _print("reconstructor, cue encoder and segmenter are simulations derived from ground truth with")
     _print("model-like noise (models/simulated.py), NOT learned models. Numbers below are simulated results.")
@@ -290,92 +454,97 @@ def cmd_demo(args: argparse.Namespace) -> int:
     camera = PinholeCamera.from_fov(args.width, args.height, 90.0)
     # Door cue: a door frame (or another room seen through it) fills >= 35 % of the
     # view, i.e. the camera is at a doorway, not merely seeing a door across the room.
-    seq = SyntheticSequence(world, walk, camera, thresholds=CueThresholds(door=0.35),
-                            cache_size=walk.num_frames + 1)
+    seq = SyntheticSequence(world, walk, camera, thresholds=CueThresholds(door=0.35), cache_size=2)
     n = walk.num_frames
-    _print(f"world: {len(world.plan.rooms)} rooms (seed {args.seed}), {n} frames at {args.width}x{args.height}")
-    bar = tqdm(range(n), desc="rendering", unit="frame", disable=args.no_progress)
-    images = onp.stack([seq.rgb(i) for i in bar])
-    sim = _simulated(seq)
-    noise = sim.SimulatedNoise.zero(seed=args.seed) if args.noise == "zero" else sim.SimulatedNoise(seed=args.seed)
-    fe = sim.make_simulated_frontend(seq, noise)
-    result = map_sequence(images, fe.reconstructor, fe.cue_encoder, fe.segmenter, cfg,
-                          timestamps=walk.timestamps, progress=not args.no_progress)
+    _print(f"world: {len(world.plan.rooms)} rooms (seed {args.seed}), {n} frames at {args.width}x{args.height}; "
+           f"dataset in {out / 'dataset'}/")
+    ds = load_dataset(save_dataset(out / "dataset", seq, progress=progress))
+    fe, recon, note = _simulated_front_end(ds, args)
+    if note:
+        _print(note)
+    result = map_sequence(ds, recon, fe.cue_encoder, fe.segmenter, cfg, progress=progress)
     if not result.live_rooms():
-        _print("\n".join(_summary(result)))
+        _print("\n".join(_summary(result, injected=recon.injected)))
         sys.stderr.write("lexisg: no room could be reconstructed\n")
         return EXIT_NO_MAP
-    gt_points = world.sample_point_cloud(100_000, seed=args.seed)[0]
-    boxes = room_boxes_from(world.plan.room_boxes())
-    scores = score_map(result, walk.timestamps, walk.poses_c2w, gt_points, boxes)
-    written = export_all(result, out)
-    align = scores.alignment
-    figs = [
-        plot_top_down(result, out / "map_top_down.png", gt_positions=walk.poses_c2w[:, :3, 3], align=align,
-                      title=f"LEXI-SG map, top-down (SIMULATED front end, ATE {scores.ate_rmse:.3f} m)"),
-        plot_timeline(result, out / "room_timeline.png", gt_room_ids=walk.room_ids,
-                      title="Room segmentation (SIMULATED cue encoder)"),
-    ]
+    scores, written, figs = _finish(result, out, ds, progress, "SIMULATED front end")
     metrics: Dict[str, Any] = {"simulated": True, "frames": n, "lexisg": scores.as_dict()}
-    lines = _summary(result, scores)
+    lines = _summary(result, scores, injected=recon.injected)
     if args.baseline:
-        base = map_sequence(images, fe.reconstructor, fe.cue_encoder, None, sliding_window_config(cfg),
-                            timestamps=walk.timestamps, progress=not args.no_progress)
-        bs = score_map(base, walk.timestamps, walk.poses_c2w)
+        base = map_sequence(ds, recon, fe.cue_encoder, None, sliding_window_config(cfg), progress=progress)
+        bs = score_map(base, ds.timestamps, ds.poses_c2w)
         metrics["sliding_window"] = bs.as_dict()
         lines.append(f"sliding-window baseline ATE RMSE: {bs.ate_rmse:.4f} m ({len(base.live_rooms())} windows)")
     if args.rerun:
         ok = log_rerun(result, save_path=str(out / "map.rrd"))
         lines.append("rerun recording: " + (str(out / "map.rrd") if ok else "skipped (pip install rerun-sdk)"))
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=1), encoding="utf-8")
+    _write_metrics(out, metrics)
     _print("")
     _print("== LEXI-SG demo summary (SIMULATED front end) ==")
     for line in lines:
         _print(line)
-    _print(f"outputs in {out}/: scene_graph/, ply/ ({len(written['ply']['rooms'])} rooms, "
-           f"{len(written['ply']['objects'])} objects, map.ply), keyframes.tum, openlex3d/, "
-           f"{'dsg.json, ' if 'spark_dsg' in written else ''}metrics.json, "
-           + ", ".join(f.name for f in figs))
+    _print(_outputs_line(out, written, figs, extra=["dataset/"]))
+    _print(f"score again: lexisg eval {out}")
     _print(f"total time: {time.perf_counter() - t_start:.1f} s")
     return EXIT_OK
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from .io.frame_scan import scan_input
+
+    roles = ("reconstructor", "cues", "segmenter")
+    if args.reconstructor is None:
+        raise UserError("--reconstructor: required (a model name, or 'simulated' for a dataset folder)")
+    if args.mode == "rooms" and args.cues is None:
+        raise UserError("--cues: required in rooms mode (transition cues); or use --mode sliding_window")
+    known = front_end_entry_points()
+    for role in roles:
+        name = getattr(args, role)
+        if name is not None and name != SIMULATED and name not in known:
+            models = sorted(n for n in known if n != SIMULATED)
+            raise UserError(f"--{role} {name}: unknown front end; choose from {SIMULATED}, {', '.join(models)}")
+    src = Path(args.input)
+    simulated = [role for role in roles if getattr(args, role) == SIMULATED]
+    found = scan_input(src, ground_truth_frames=bool(simulated) and args.simulated_source is None)
+    sim_source = None
+    if args.simulated_source is not None:
+        if not simulated:
+            raise UserError("--simulated-source: only used with a simulated front end (--reconstructor simulated ...)")
+        sim_source = Path(args.simulated_source)
+        if scan_input(sim_source, ground_truth_frames=True)["kind"] != "dataset":
+            raise UserError(f"--simulated-source {sim_source}: not a lexisg-rgbd dataset folder (no meta.json)")
+    elif simulated and found["kind"] != "dataset":
+        raise UserError(f"--{simulated[0]} simulated: needs a lexisg-rgbd dataset folder (ground truth), got {src}; "
+                        "or pass --simulated-source DATASET")
+    options = {role: _opts(getattr(args, f"{role}_opt"), f"--{role}-opt") for role in roles}
+    out = Path(args.out)
+    _prepare_out(out, args.overwrite, inputs=[src] + ([sim_source] if sim_source is not None else []))
+    _heavy_start()
     import numpy as onp
 
-    from .export import export_all
-    from .io.dataset import Dataset, VideoFile, open_rgb_stream
+    from .io.dataset import Dataset, VideoFile, load_dataset, open_rgb_stream
     from .mapper.batch import map_sequence
-    from .viz import plot_timeline, plot_top_down
 
     cfg = _mapper_config(args)
-    src = Path(args.input)
-    if not src.exists():
-        raise UserError(f"{src}: no such file or folder")
     stream = open_rgb_stream(src)
     if isinstance(stream, VideoFile):
         stream = VideoFile(src, stride=args.stride, max_frames=args.max_frames)
-    if args.reconstructor is None:
-        raise UserError("--reconstructor: required (a model name, or 'simulated' for a dataset folder)")
-    if cfg.mode == "rooms" and args.cues is None:
-        raise UserError("--cues: required in rooms mode (transition cues); or use --mode sliding_window")
     fronts: Dict[str, Any] = {}
-    sim_fe = None
-    for role in ("reconstructor", "cues", "segmenter"):
+    sim_fe = recon_log = None
+    for role in roles:
         name = getattr(args, role)
         if name is None:
             fronts[role] = None
             continue
         if name == SIMULATED:
-            if not isinstance(stream, Dataset):
-                raise UserError(f"--{role} simulated: needs a lexisg-rgbd dataset folder (ground truth), got {src}")
             if sim_fe is None:
-                sim = _simulated(stream)
-                sim_fe = sim.make_simulated_frontend(stream, sim.SimulatedNoise())
-            fronts[role] = {"reconstructor": sim_fe.reconstructor, "cues": sim_fe.cue_encoder,
-                            "segmenter": sim_fe.segmenter}[role]
+                sim_fe, recon_log, note = _simulated_front_end(
+                    load_dataset(sim_source) if sim_source is not None else stream, args)
+                if note:
+                    _print(note)
+            fronts[role] = {"reconstructor": recon_log, "cues": sim_fe.cue_encoder, "segmenter": sim_fe.segmenter}[role]
         else:
-            fronts[role] = _model_front_end(name, role, _opts(getattr(args, f"{role}_opt"), f"--{role}-opt"))
+            fronts[role] = _model_front_end(name, role, options[role])
     if isinstance(stream, VideoFile):
         frames: Any = stream.read_all()
     else:
@@ -384,36 +553,46 @@ def cmd_run(args: argparse.Namespace) -> int:
             frames = onp.stack([stream.rgb(i) for i in range(min(args.max_frames, stream.num_frames))])
     result = map_sequence(frames, fronts["reconstructor"], fronts["cues"], fronts["segmenter"], cfg,
                           timestamps=getattr(stream, "timestamps", None), progress=not args.no_progress)
-    out = Path(args.out)
+    injected = recon_log.injected if recon_log is not None else ()
     if not result.live_rooms():
-        _print("\n".join(_summary(result)))
+        _print("\n".join(_summary(result, injected=injected)))
         sys.stderr.write("lexisg: no room could be reconstructed\n")
         return EXIT_NO_MAP
-    export_all(result, out)
-    plot_top_down(result, out / "map_top_down.png")
-    plot_timeline(result, out / "room_timeline.png",
-                  gt_room_ids=stream.room_ids if isinstance(stream, Dataset) else None)
-    for line in _summary(result):
+    gt = stream if isinstance(stream, Dataset) else None
+    label = "SIMULATED front end" if simulated else "no ground truth" if gt is None else src.name
+    scores, written, figs = _finish(result, out, gt, not args.no_progress, label)
+    if scores is not None:
+        _write_metrics(out, {"simulated": bool(simulated) or bool(gt.simulated), "frames": int(result.timing.frames),
+                             "lexisg": scores.as_dict()})
+    for line in _summary(result, scores, injected=injected):
         _print(line)
-    _print(f"outputs in {out}/")
+    _print(_outputs_line(out, written, figs))
     return EXIT_OK
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from .export import load_map
-    from .io.dataset import load_dataset
-    from .mapper.evaluation import room_boxes_from, score_map
+    from .io.frame_scan import scan_input
 
     out = Path(args.output)
     if not (out / "scene_graph").is_dir():
         raise UserError(f"{out}: no scene_graph/ folder (not an output of 'lexisg run' or 'lexisg demo')")
-    gt = Path(args.gt)
-    if not gt.is_dir():
-        raise UserError(f"{gt}: ground-truth dataset folder does not exist")
+    if args.gt is None:
+        gt = out / "dataset"
+        if not gt.is_dir():
+            raise UserError(f"--gt: required ({out} holds no dataset/ folder; the demo writes one there)")
+    else:
+        gt = Path(args.gt)
+        if not gt.is_dir():
+            raise UserError(f"--gt {gt}: ground-truth dataset folder does not exist")
+    if scan_input(gt)["kind"] != "dataset":
+        raise UserError(f"--gt {gt}: not a lexisg-rgbd dataset folder (no meta.json)")
+    _heavy_start()
+    from .export import load_map
+    from .io.dataset import load_dataset
+    from .mapper.evaluation import score_dataset
+
     result = load_map(out / "scene_graph")
-    ds = load_dataset(gt)
-    points = ds.point_cloud()[0]
-    scores = score_map(result, ds.timestamps, ds.poses_c2w, points, room_boxes_from(ds.room_boxes()))
+    scores = score_dataset(result, load_dataset(gt))
     if args.json:
         _print(json.dumps(scores.as_dict(), indent=1))
     else:
@@ -469,6 +648,8 @@ def cmd_optimize(args: argparse.Namespace) -> int:
 
 
 COMMANDS = {"demo": cmd_demo, "run": cmd_run, "eval": cmd_eval, "optimize": cmd_optimize}
+#: Commands that check their arguments and inputs before loading JAX (``_heavy_start``).
+CHECK_FIRST = ("demo", "run", "eval")
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -480,8 +661,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return int(exit_.code or 0)
     os.environ.setdefault("XLA_FLAGS", SINGLE_THREAD_XLA)
     try:
-        _x64()
-        enable_compilation_cache()
+        if args.command not in CHECK_FIRST:
+            _heavy_start()
         return COMMANDS[args.command](args)
     except KeyboardInterrupt:
         sys.stderr.write("lexisg: interrupted\n")

@@ -28,9 +28,9 @@ from typing import Callable, Optional, Sequence
 import numpy as onp
 
 from .graph import EdgeKind
-from .gravity import top_down_rotation
+from .gravity import quat_wxyz_to_matrix, top_down_rotation
+from .mapper.objects import apply_params
 from .mapper.state import MapResult
-from .sim3 import Sim3
 
 __all__ = ["log_rerun", "plot_timeline", "plot_top_down", "top_down_axis"]
 
@@ -47,8 +47,7 @@ def _pyplot():
 def _view(result: MapResult, align: Optional[onp.ndarray]) -> Callable[[onp.ndarray], onp.ndarray]:
     """World points -> picture frame (x, y drawn; z is up, out of the picture)."""
     if align is not None:
-        sim = Sim3(onp.asarray(align, onp.float64))
-        return lambda pts: pts if pts.shape[0] == 0 else onp.asarray(sim.apply(onp.asarray(pts, onp.float64)))
+        return lambda pts: apply_params(align, pts)
     rot = top_down_rotation(result.up)
     return lambda pts: onp.asarray(pts, onp.float64) @ rot.T
 
@@ -58,8 +57,7 @@ def top_down_axis(result: MapResult, align: Optional[onp.ndarray] = None) -> onp
     picture (the picture looks along its negative): the map's estimated up, or with
     ``align`` the direction that alignment takes to ``+z``."""
     if align is not None:
-        rot = onp.asarray(Sim3(onp.asarray(align, onp.float64)).as_matrix())[:3, :3]
-        rot = rot / onp.cbrt(onp.linalg.det(rot))
+        rot = quat_wxyz_to_matrix(onp.asarray(align, onp.float64)[:4])
     else:
         rot = top_down_rotation(result.up)
     return rot.T @ onp.array([0.0, 0.0, 1.0])

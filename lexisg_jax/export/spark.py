@@ -31,7 +31,7 @@ import numpy as onp
 
 from ..errors import LexisgError
 from ..mapper.state import MapResult
-from ..sim3 import Sim3
+from ..gravity import quat_wxyz_to_matrix
 
 __all__ = ["save_spark_dsg", "to_spark_dsg"]
 
@@ -88,7 +88,7 @@ def to_spark_dsg(result: MapResult) -> Tuple[Any, Dict[str, int]]:
         for k in range(room.objects.count):
             pts = result.object_points_world(room, k)
             pose = result.object_pose_world(room, k)
-            rot = onp.asarray(Sim3(onp.asarray(pose)).rotation().as_matrix())
+            rot = quat_wxyz_to_matrix(onp.asarray(pose)[:4])
             o = dsg.ObjectNodeAttributes()
             o.position = onp.asarray(pose[4:7], onp.float64)
             o.name = room.objects.labels[k]

@@ -50,7 +50,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 from pathlib import Path
 from typing import Any, Dict, Iterator, List, Mapping, Optional, Sequence, Union
 
@@ -62,6 +61,7 @@ from scipy.spatial.transform import Rotation
 from ..errors import LexisgError
 from ..synthetic.camera import PinholeCamera
 from ..synthetic.groundtruth import CLASS_NAMES, FrameInfo, InstanceInfo, OrientedBox
+from .frame_scan import image_files, no_images_error
 from .trajectory import Trajectory, read_tum, write_tum
 
 __all__ = [
@@ -81,7 +81,6 @@ DATASET_FORMAT = "lexisg-rgbd"
 DATASET_VERSION = 1
 #: Depth PNG units per metre.
 DEPTH_SCALE = 1000.0
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 _FRAME_KEYS = ("room_id", "door_fraction", "corridor_fraction", "door_in_view", "corridor_in_view")
 
 
@@ -417,10 +416,6 @@ def load_dataset(root: PathLike, verify: bool = False) -> Dataset:
 # --- plain RGB streams ----------------------------------------------------------------
 
 
-def _natural_key(name: str) -> list:
-    return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", name)]
-
-
 class ImageFolder:
     """RGB images in a folder, in natural order of their file names."""
 
@@ -428,12 +423,9 @@ class ImageFolder:
         self.root = Path(root)
         if not self.root.is_dir():
             raise LexisgError(f"{self.root}: image folder does not exist")
-        self.paths = sorted(
-            (p for p in self.root.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()),
-            key=lambda p: _natural_key(p.name),
-        )
+        self.paths = image_files(self.root)
         if not self.paths:
-            raise LexisgError(f"{self.root}: no images ({', '.join(IMAGE_SUFFIXES)}) in folder")
+            raise no_images_error(self.root)
         self._shape: Optional[tuple] = None
 
     def __len__(self) -> int:

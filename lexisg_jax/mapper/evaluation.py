@@ -13,9 +13,10 @@ from ..metrics.chamfer import chamfer_distance
 from ..metrics.geometry import RoomBoxes
 from ..metrics.room_segmentation import hydra_room_metrics
 from ..sim3 import Sim3
+from .objects import apply_params
 from .state import MapResult
 
-__all__ = ["MapScores", "room_boxes_from", "score_map"]
+__all__ = ["MapScores", "room_boxes_from", "score_dataset", "score_map"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,8 +78,16 @@ def score_map(result: MapResult, gt_stamps: onp.ndarray, gt_poses_c2w: onp.ndarr
             ch = chamfer_distance(pts, gt_points, alignment=align)
             scores.update(chamfer=float(ch.chamfer), accuracy=float(ch.accuracy), completion=float(ch.completion))
     if gt_rooms is not None and gt_points is not None:
-        est_rooms = {r.id: onp.asarray(align.apply(result.room_points_world(r))) for r in result.live_rooms()
+        est_rooms = {r.id: apply_params(scores["alignment"], result.room_points_world(r)) for r in result.live_rooms()
                      if r.points.shape[0]}
         m = hydra_room_metrics(gt_points, gt_rooms, est_rooms, voxel_size=room_voxel)
         scores.update(room_precision=float(m.total_precision), room_recall=float(m.total_recall))
     return MapScores(**scores)
+
+
+def score_dataset(result: MapResult, dataset: Any) -> MapScores:
+    """:func:`score_map` against a ``lexisg-rgbd`` dataset's ground truth: its poses and
+    timestamps, its ``gt_cloud.ply`` and its room boxes. The demo, ``lexisg run`` and
+    ``lexisg eval`` all score through this, so one dataset gives one set of numbers."""
+    return score_map(result, dataset.timestamps, dataset.poses_c2w, dataset.point_cloud()[0],
+                     room_boxes_from(dataset.room_boxes()))

@@ -177,8 +177,19 @@ class FrameLog:
 
 
 def compose_params(a: onp.ndarray, b: onp.ndarray) -> onp.ndarray:
-    """Sim3 parameters of ``a @ b`` (either may carry a leading batch axis)."""
-    return onp.asarray((Sim3(onp.asarray(a)) @ Sim3(onp.asarray(b))).wxyz_xyz_logs)
+    """Sim3 parameters of ``a @ b`` (either may carry a leading batch axis), on the host:
+    the Hamilton product of the wxyz quaternions (as jaxlie's, no sign change),
+    ``t = s_a R_a t_b + t_a`` and the log-scales added; numpy, so no per-shape compile."""
+    a = onp.asarray(a, onp.float64)
+    b = onp.asarray(b, onp.float64)
+    a, b = onp.broadcast_arrays(a, b)
+    w1, x1, y1, z1 = onp.moveaxis(a[..., :4], -1, 0)
+    w2, x2, y2, z2 = onp.moveaxis(b[..., :4], -1, 0)
+    q = onp.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                   w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], axis=-1)
+    rot = quat_wxyz_to_matrix(a[..., :4])
+    t = onp.exp(a[..., 7:8]) * onp.einsum("...ij,...j->...i", rot, b[..., 4:7]) + a[..., 4:7]
+    return onp.concatenate([q, t, a[..., 7:8] + b[..., 7:8]], axis=-1)
 
 
 @dataclasses.dataclass
