@@ -17,8 +17,8 @@ with or without ground truth. It is estimated per room from two cues:
    cameras, is the room's up (source ``"floor"``).
 
 The map's up is the inlier-weighted mean of the rooms' ups rotated into the world by
-the room poses, after dropping rooms more than ``max_disagreement`` from the first
-mean (a room whose floor was missed, or whose pose is wrong). Everything is numpy on
+the room poses, over the rooms within ``max_disagreement`` of the best-supported room
+(so a room whose floor was missed, or whose pose is wrong, is left out). Everything is numpy on
 the host: room clouds have data-dependent sizes.
 """
 
@@ -146,11 +146,13 @@ def estimate_map_up(
     world = onp.stack([room_rotations[i] @ room_ups[i].up for i in ids])
     # A floor fit counts by its inliers; the camera prior as much as a small floor.
     weight = onp.asarray([max(room_ups[i].floor_points, 50) for i in ids], onp.float64)
-    mean = _unit((weight[:, None] * world).sum(axis=0))
-    agree = _angle(world, mean) <= max_disagreement
-    if agree.any():
-        mean = _unit((weight[agree, None] * world[agree]).sum(axis=0))
-    used = tuple(i for i, a in zip(ids, agree) if a) or tuple(ids)
+    # The room with the most (weighted) support seeds the consensus; the mean is taken
+    # over the rooms that agree with it.
+    close = onp.arccos(onp.clip(world @ world.T, -1.0, 1.0)) <= max_disagreement
+    seed = int(onp.argmax(close.astype(onp.float64) @ weight))
+    agree = close[seed]
+    mean = _unit((weight[agree, None] * world[agree]).sum(axis=0))
+    used = tuple(i for i, a in zip(ids, agree) if a)
     return MapUp(mean, {i: room_ups[i] for i in ids}, used)
 
 
