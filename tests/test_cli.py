@@ -96,3 +96,70 @@ def test_small_demo_writes_outputs_and_pictures(capsys, tmp_path):
     for name in ("map_top_down.png", "room_timeline.png", "keyframes.tum", "metrics.json", "ply/map.ply",
                  "scene_graph/scene_graph.json", "openlex3d/embeddings.npy"):
         assert (out / name).is_file(), name
+
+
+def test_the_cli_module_loads_no_jax():
+    import subprocess
+    import sys
+
+    code = "import sys, lexisg_jax.cli; print(sorted(m for m in ('jax', 'numpy', 'scipy', 'torch') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
+def test_a_non_empty_out_is_refused_without_overwrite_and_only_outputs_are_cleared(capsys, tmp_path):
+    from lexisg_jax.cli import OUTPUT_NAMES, _prepare_out
+
+    out = tmp_path / "o"
+    (out / "ply" / "objects").mkdir(parents=True)
+    (out / "ply" / "objects" / "object_001_000_chair.ply").write_text("old", encoding="utf-8")
+    (out / "metrics.json").write_text("{}", encoding="utf-8")
+    _user_error(capsys, ["demo", "--out", str(out), "--rooms", "3"], r"--out .*not empty; pass --overwrite")
+    assert (out / "metrics.json").is_file()
+    (out / "notes.txt").write_text("mine", encoding="utf-8")
+    _user_error(capsys, ["demo", "--out", str(out), "--rooms", "3", "--overwrite"],
+                r"--overwrite clears only lexisg outputs, but the folder also holds 'notes.txt'")
+    assert (out / "notes.txt").is_file() and (out / "metrics.json").is_file()
+    (out / "notes.txt").unlink()
+    _prepare_out(out, overwrite=True)
+    assert out.is_dir() and list(out.iterdir()) == []
+    assert {"scene_graph", "ply", "metrics.json", "dataset", "map_top_down.png"} <= set(OUTPUT_NAMES)
+    # The input may not live inside the folder that would be cleared.
+    for sub in ("rgb", "depth", "instance"):
+        (out / "dataset" / sub).mkdir(parents=True)
+        cv2.imwrite(str(out / "dataset" / sub / "000000.png"), onp.zeros((8, 8), onp.uint8))
+    (out / "dataset" / "meta.json").write_text('{"num_frames": 1}', encoding="utf-8")
+    _user_error(capsys, ["run", str(out / "dataset"), "--out", str(out), "--reconstructor", "simulated",
+                         "--cues", "simulated", "--overwrite"], r"holds the input .*dataset; write the outputs")
+    assert (out / "dataset" / "meta.json").is_file()
+
+
+def test_injected_failures_are_off_unless_asked_and_then_labelled():
+    from types import SimpleNamespace
+
+    from lexisg_jax.cli import _simulated_front_end, _summary
+
+    class Source:  # the simulated front end only checks the type here
+        pass
+
+    import models.simulated as sim
+
+    made = []
+    real = sim.make_simulated_frontend
+    sim.make_simulated_frontend = lambda source, noise: made.append(noise) or SimpleNamespace(reconstructor=None)
+    try:
+        _, _, note = _simulated_front_end(Source(), SimpleNamespace(noise="default", inject_failures=False, seed=1))
+        assert made[-1].failure_prob == 0.0 and note == ""
+        _, _, note = _simulated_front_end(Source(), SimpleNamespace(noise="zero", inject_failures=False, seed=1))
+        assert made[-1].failure_prob == 0.0
+        _, _, note = _simulated_front_end(Source(), SimpleNamespace(noise="zero", inject_failures=True, seed=1))
+        assert made[-1].failure_prob == sim.SimulatedNoise().failure_prob > 0 and "injected failures ON" in note
+    finally:
+        sim.make_simulated_frontend = real
+    room = SimpleNamespace(id=4, segment=(10, 20), reason="non-finite reconstruction", frame_ids=onp.arange(10, 21),
+                           merged_from=())
+    result = SimpleNamespace(live_rooms=lambda: [], failed_rooms=lambda: [room], rooms=[room], live_edges=lambda: [],
+                             timing=SimpleNamespace(mapper=1.0, frames=21, front_end=0.5, optimizer=0.1))
+    lines = _summary(result, injected=[frozenset(range(10, 21))])
+    assert lines[-1].endswith("non-finite reconstruction [injected on purpose by the simulated front end: --inject-failures]")
+    assert "injected" not in _summary(result)[-1]
