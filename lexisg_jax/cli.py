@@ -454,15 +454,19 @@ def cmd_demo(args: argparse.Namespace) -> int:
     camera = PinholeCamera.from_fov(args.width, args.height, 90.0)
     # Door cue: a door frame (or another room seen through it) fills >= 35 % of the
     # view, i.e. the camera is at a doorway, not merely seeing a door across the room.
-    seq = SyntheticSequence(world, walk, camera, thresholds=CueThresholds(door=0.35), cache_size=2)
+    seq = SyntheticSequence(world, walk, camera, thresholds=CueThresholds(door=0.35),
+                            cache_size=walk.num_frames + 1)
     n = walk.num_frames
     _print(f"world: {len(world.plan.rooms)} rooms (seed {args.seed}), {n} frames at {args.width}x{args.height}; "
            f"dataset in {out / 'dataset'}/")
+    # The rendered frames are kept: the simulated front end reads them (exact depth) and
+    # the mapper gets the very pixels the dataset stores; scores use the saved dataset.
     ds = load_dataset(save_dataset(out / "dataset", seq, progress=progress))
-    fe, recon, note = _simulated_front_end(ds, args)
+    fe, recon, note = _simulated_front_end(seq, args)
     if note:
         _print(note)
-    result = map_sequence(ds, recon, fe.cue_encoder, fe.segmenter, cfg, progress=progress)
+    result = map_sequence(seq, recon, fe.cue_encoder, fe.segmenter, cfg, timestamps=ds.timestamps,
+                          progress=progress)
     if not result.live_rooms():
         _print("\n".join(_summary(result, injected=recon.injected)))
         sys.stderr.write("lexisg: no room could be reconstructed\n")
@@ -471,7 +475,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     metrics: Dict[str, Any] = {"simulated": True, "frames": n, "lexisg": scores.as_dict()}
     lines = _summary(result, scores, injected=recon.injected)
     if args.baseline:
-        base = map_sequence(ds, recon, fe.cue_encoder, None, sliding_window_config(cfg), progress=progress)
+        base = map_sequence(seq, recon, fe.cue_encoder, None, sliding_window_config(cfg), timestamps=ds.timestamps,
+                            progress=progress)
         bs = score_map(base, ds.timestamps, ds.poses_c2w)
         metrics["sliding_window"] = bs.as_dict()
         lines.append(f"sliding-window baseline ATE RMSE: {bs.ate_rmse:.4f} m ({len(base.live_rooms())} windows)")
