@@ -15,7 +15,8 @@ truth, whose z is up) is applied to every estimated position so both trajectorie
 share a frame. Without it the map is turned by :func:`top_down_rotation` so that its
 estimated up (:attr:`MapResult.up`, the floor planes of the rooms, see
 :mod:`lexisg_jax.gravity`) points out of the picture: the view is along gravity, a
-floor plan, with or without ground truth.
+floor plan, with or without ground truth; then about that axis by :func:`wall_yaw`, so
+the walls run along the picture's axes.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from .gravity import quat_wxyz_to_matrix, top_down_rotation
 from .mapper.objects import apply_params
 from .mapper.state import MapResult
 
-__all__ = ["log_rerun", "plot_timeline", "plot_top_down", "top_down_axis"]
+__all__ = ["log_rerun", "plot_timeline", "plot_top_down", "top_down_axis", "wall_yaw"]
 
 
 def _pyplot():
@@ -48,8 +49,49 @@ def _view(result: MapResult, align: Optional[onp.ndarray]) -> Callable[[onp.ndar
     """World points -> picture frame (x, y drawn; z is up, out of the picture)."""
     if align is not None:
         return lambda pts: apply_params(align, pts)
-    rot = top_down_rotation(result.up)
+    rot = _view_rotation(result)
     return lambda pts: onp.asarray(pts, onp.float64) @ rot.T
+
+
+def _view_rotation(result: MapResult) -> onp.ndarray:
+    """World -> picture rotation without ground truth: up to +z, then walls to the axes."""
+    rot = top_down_rotation(result.up)
+    rooms = [result.room_points_world(r) for r in result.live_rooms()]
+    if rooms:
+        rot = _yaw_matrix(wall_yaw(onp.concatenate(rooms) @ rot.T)) @ rot
+    return rot
+
+
+def _yaw_matrix(yaw: float) -> onp.ndarray:
+    c, s = onp.cos(yaw), onp.sin(yaw)
+    return onp.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def wall_yaw(points: onp.ndarray, cell: float = 0.05, max_points: int = 40000) -> float:
+    """The turn about z (radians, in ``[0, pi/2)``) that lines walls up with the picture's
+    axes: the angle whose x and y histograms of the (gravity-aligned) points are the most
+    peaked (least entropy), searched in 1-degree steps. ``cell`` is relative to the
+    cloud's size (a monocular map has no metric scale)."""
+    p = onp.asarray(points, onp.float64)[:, :2]
+    if p.shape[0] < 10:
+        return 0.0
+    if p.shape[0] > max_points:
+        p = p[onp.random.default_rng(0).choice(p.shape[0], max_points, replace=False)]
+    p = p - onp.median(p, axis=0)
+    size = float(onp.percentile(onp.linalg.norm(p, axis=1), 95)) or 1.0
+    width = cell * size / 5.0
+
+    def entropy(v: onp.ndarray) -> float:
+        counts = onp.bincount(onp.floor((v - v.min()) / width).astype(onp.int64)).astype(onp.float64)
+        q = counts[counts > 0] / v.shape[0]
+        return float(-(q * onp.log(q)).sum())
+
+    angles = onp.radians(onp.arange(0.0, 90.0, 1.0))
+    costs = []
+    for a in angles:
+        c, s = onp.cos(a), onp.sin(a)
+        costs.append(entropy(c * p[:, 0] - s * p[:, 1]) + entropy(s * p[:, 0] + c * p[:, 1]))
+    return float(angles[int(onp.argmin(costs))])
 
 
 def top_down_axis(result: MapResult, align: Optional[onp.ndarray] = None) -> onp.ndarray:
@@ -59,7 +101,7 @@ def top_down_axis(result: MapResult, align: Optional[onp.ndarray] = None) -> onp
     if align is not None:
         rot = quat_wxyz_to_matrix(onp.asarray(align, onp.float64)[:4])
     else:
-        rot = top_down_rotation(result.up)
+        rot = _view_rotation(result)
     return rot.T @ onp.array([0.0, 0.0, 1.0])
 
 

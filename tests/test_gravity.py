@@ -83,3 +83,19 @@ def test_quaternion_matrix_matches_scipy():
     q = onp.random.default_rng(1).normal(size=(5, 4))
     want = Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()
     assert onp.allclose(quat_wxyz_to_matrix(q), want)
+
+
+def test_wall_yaw_turns_walls_onto_the_picture_axes():
+    from lexisg_jax.viz import wall_yaw
+
+    rng = onp.random.default_rng(2)
+    t = rng.uniform(0, 1, 4000)
+    walls = onp.concatenate([onp.c_[t * 6, onp.zeros_like(t)], onp.c_[t * 6, onp.full_like(t, 4)],
+                             onp.c_[onp.zeros_like(t), t * 4], onp.c_[onp.full_like(t, 6), t * 4]])
+    walls += rng.normal(0, 0.01, walls.shape)
+    for turn in (0.0, 30.0, 71.0):
+        a = onp.radians(turn)
+        r = onp.array([[onp.cos(a), -onp.sin(a)], [onp.sin(a), onp.cos(a)]])
+        pts = onp.c_[walls @ r.T, rng.uniform(0, 2.5, walls.shape[0])]
+        yaw = onp.degrees(wall_yaw(pts * 3.0))  # any scale
+        assert min((yaw + turn) % 90.0, 90.0 - (yaw + turn) % 90.0) <= 1.0, (turn, yaw)
