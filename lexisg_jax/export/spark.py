@@ -14,7 +14,9 @@ Layout of the :class:`spark_dsg.DynamicSceneGraph`:
   ``transition`` / ``loop_closure``; two edges between the same rooms are one
   Spark-DSG edge, which is undirected and unique per pair), and room-object for
   every object (parent).
-* Graph metadata: ``{"source": "lexisg_jax", "failed_rooms": {id: reason}}``.
+* Graph metadata: ``{"source": "lexisg_jax", "failed_rooms": {id: reason}, "up": [x, y, z]}``
+  (``up``: the map's estimated gravity-up in the world frame, :mod:`lexisg_jax.gravity`;
+  empty without a live room).
 
 ``spark_dsg`` is imported lazily: only this module needs it.
 """
@@ -29,7 +31,7 @@ import numpy as onp
 
 from ..errors import LexisgError
 from ..mapper.state import MapResult
-from ..sim3 import Sim3
+from ..gravity import quat_wxyz_to_matrix
 
 __all__ = ["save_spark_dsg", "to_spark_dsg"]
 
@@ -86,7 +88,7 @@ def to_spark_dsg(result: MapResult) -> Tuple[Any, Dict[str, int]]:
         for k in range(room.objects.count):
             pts = result.object_points_world(room, k)
             pose = result.object_pose_world(room, k)
-            rot = onp.asarray(Sim3(onp.asarray(pose)).rotation().as_matrix())
+            rot = quat_wxyz_to_matrix(onp.asarray(pose)[:4])
             o = dsg.ObjectNodeAttributes()
             o.position = onp.asarray(pose[4:7], onp.float64)
             o.name = room.objects.labels[k]
@@ -112,6 +114,7 @@ def to_spark_dsg(result: MapResult) -> Tuple[Any, Dict[str, int]]:
     graph.metadata.add({
         "source": "lexisg_jax",
         "failed_rooms": {str(r.id): r.reason for r in result.failed_rooms()},
+        "up": [] if result.up is None else [float(v) for v in result.up],
     })
     return graph, counts
 
