@@ -10,6 +10,8 @@ models that loaded. The report (``--report``, default ``smoke_report.json``) has
 model: ``status`` (``ok``, ``skipped`` with the reason, ``failed`` with the error),
 load and run seconds, peak GPU memory, output shapes; plus the torch -> JAX
 zero-copy check and the run's exit code. Exit code 1 if a model that was tried failed.
+``--budget-s`` (default 360) skips what is left once that much time is spent, so one
+call stays within about 8 minutes.
 
 Two modes:
 
@@ -146,7 +148,8 @@ def standin_options(folder: Path) -> Dict[str, Any]:
     why = "no stand-in of this package in the test suite"
     return {
         "mapanything": dict(hydra_config=standins.MAP_ANYTHING_CONFIG, checkpoint=ma, dinov2_repo=standins.DINOV2_CLONE,
-                            device="cpu", point_stride=8),
+                            device="cpu", point_stride=8,
+                            config_overrides="model.encoder.uses_torch_hub=false,machine=aws"),
         "vggt": why,
         "dinotxt": dict(dinov3_repo=standins.DINOV3_CLONE, weights=folder / "dinotxt_head.pth",
                         backbone_weights=folder / "dinotxt_backbone.pth", bpe_vocab=folder / "bpe_simple_vocab_16e6.txt.gz",
@@ -264,6 +267,7 @@ def run(args: argparse.Namespace) -> int:
         return finish(0)
     cuda = torch.cuda.is_available()
     report["device"] = torch.cuda.get_device_name(0) if cuda else "cpu"
+    report["torch"] = torch.__version__
     wanted = set(args.models.split(",")) if args.models else {n for n, _ in ORDER}
     with contextlib.ExitStack() as stack:
         folder = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="lexisg_smoke_")))
@@ -288,11 +292,15 @@ def run(args: argparse.Namespace) -> int:
         from models.adapters import load_front_end
 
         failures = 0
+        start = time.perf_counter()
         for name, role in ORDER:
             entry = report["models"].setdefault(name, {"role": role})
             opts = options[name]
             if name not in wanted:
                 entry.update(status="skipped", reason="not in --models")
+                continue
+            if time.perf_counter() - start > args.budget_s:
+                entry.update(status="skipped", reason=f"time budget of {args.budget_s:.0f} s spent")
                 continue
             if isinstance(opts, str):
                 entry.update(status="skipped", reason=opts)
@@ -309,10 +317,13 @@ def run(args: argparse.Namespace) -> int:
                 first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
                 entry.update(status="failed", error=f"{type(exc).__name__}: {first}")
                 print(f"{name}: FAILED {entry['error']}")
+            model = None  # the next model loads with this one's memory free (one process, in turn)
+            if cuda:
+                torch.cuda.empty_cache()
         report["bridge"] = bridge_check(torch)
         loaded = {n: e.get("status") for n, e in report["models"].items()}
-        if args.no_run:
-            report["run"] = {"status": "skipped", "reason": "--no-run"}
+        if args.no_run or time.perf_counter() - start > args.budget_s:
+            report["run"] = {"status": "skipped", "reason": "--no-run" if args.no_run else "time budget spent"}
         else:
             try:
                 run_frames = load_images(args.images, args.run_frames, frames.shape[1:3])
@@ -333,6 +344,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--images", default=None, help="folder of .jpg/.png (default: synthetic)")
     p.add_argument("--frames", type=int, default=4)
     p.add_argument("--run-frames", type=int, default=16, help="frames of the short lexisg run")
+    p.add_argument("--budget-s", type=float, default=360.0,
+                   help="skip the models (and the run) still to come after this many seconds (default 360)")
     p.add_argument("--no-run", action="store_true", help="skip the short lexisg run")
     p.add_argument("--mapanything-repo", default=None)
     p.add_argument("--mapanything-weights", default="mapanything", choices=["mapanything", "mapanything-apache"])
