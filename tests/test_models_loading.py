@@ -56,7 +56,8 @@ def _upstream_mapanything(ckpt):
 
     overrides = ["machine=aws", "model=mapanything", "model/task=images_only", "model.encoder.uses_torch_hub=false"]
     local = {"path": str(standins.MAP_ANYTHING_CONFIG), "checkpoint_path": str(ckpt), "config_overrides": overrides}
-    return initialize_mapanything_local(local, "cpu")
+    with standins.local_dinov2_hub():
+        return initialize_mapanything_local(local, "cpu")
 
 
 def _segmenter_files(tmp_path, *, ram_extra=None):
@@ -126,11 +127,11 @@ def test_mapanything_checkpoint_that_does_not_fit_is_a_one_line_error(upstream, 
     with pytest.raises(ModelSetupError) as err:
         _build_mapanything(bad)
     msg = str(err.value)
-    assert str(bad) in msg and "1 missing keys, e.g. encoder.weight" in msg and "\n" not in msg
+    assert str(bad) in msg and "1 missing keys, e.g. encoder.proj.weight" in msg and "\n" not in msg
     # strict=false (a command-line string) keeps upstream's behaviour: random weights stay.
     model = _build_mapanything(bad, strict="false").model
-    saved = torch.load(bad)["model"]["encoder.renamed_weight"]
-    assert not torch.equal(model.encoder.weight.detach(), saved)
+    saved = torch.load(bad)["model"]["encoder.proj.renamed_weight"]
+    assert not torch.equal(model.encoder.proj.weight.detach(), saved)
 
 
 def test_mapanything_hydra_failure_is_one_line(upstream, ma_checkpoint):

@@ -57,12 +57,31 @@ def installed() -> Iterator[Path]:
         clear_hydra()
 
 
+@contextlib.contextmanager
+def local_dinov2_hub() -> Iterator[None]:
+    """``torch.hub.load("facebookresearch/dinov2", name, ...)`` from ``dinov2_clone/``
+    (``pretrained=False``), as a user with a local checkout would arrange it."""
+    import torch
+
+    original = torch.hub.load
+
+    def load(repo, name, *args, **kwargs):
+        return original(str(DINOV2_CLONE), name, source="local", pretrained=False)
+
+    torch.hub.load = load
+    try:
+        yield
+    finally:
+        torch.hub.load = original
+
+
 def mapanything_model(scenes=None, scale: float = 1.7, dtype=None):
     """A stand-in ``MapAnything`` (needs :func:`installed`) reporting ``scenes`` at ``scale``."""
     import torch
     from mapanything.models import MapAnything
 
-    model = MapAnything(name="mapanything", encoder_config={"uses_torch_hub": False})
+    with local_dinov2_hub():
+        model = MapAnything(name="mapanything", encoder_config={"uses_torch_hub": False})
     with torch.no_grad():
         model.scale_head.weight.fill_(scale)
     model.scenes = scenes
@@ -76,6 +95,6 @@ def write_mapanything_checkpoint(path: Path, scale: float = 1.7, extra_key: bool
 
     state = mapanything_model(scale=scale).state_dict()
     if extra_key:
-        state["encoder.renamed_weight"] = state.pop("encoder.weight")
+        state["encoder.proj.renamed_weight"] = state.pop("encoder.proj.weight")
     torch.save({"model": state}, path)
     return path

@@ -58,7 +58,13 @@ class MapAnything(torch.nn.Module):
         self.encoder_config = dict(encoder_config)
         self.geometric_input_config = geometric_input_config
         self.torch_hub_force_reload = torch_hub_force_reload
-        self.encoder = torch.nn.Linear(3, 4)
+        # As UniCeption's DINOv2 encoder: the backbone comes from torch.hub whatever
+        # uses_torch_hub says (that flag only decides whether force_reload is passed on).
+        size = self.encoder_config.get("size", "giant")
+        hub_name = {"giant": "dinov2_vitg14", "large": "dinov2_vitl14"}[size]
+        self.encoder = torch.hub.load("facebookresearch/dinov2", hub_name, force_reload=torch_hub_force_reload,
+                                      pretrained=True)
+        del self.encoder.mask_token
         self.scale_head = torch.nn.Linear(1, 1, bias=False)
         torch.nn.init.uniform_(self.scale_head.weight, 10.0, 20.0)  # "random" until loaded
         self.scenes = None
