@@ -300,12 +300,14 @@ def test_offline_hubs_sets_variables_and_an_imported_constant(_setup, monkeypatc
     for key in _setup.OFFLINE_ENV:
         monkeypatch.delenv(key, raising=False)
     consts = types.SimpleNamespace(HF_HUB_OFFLINE=False)
+    hub = types.SimpleNamespace(_is_offline_mode=False)
     monkeypatch.setitem(sys.modules, "huggingface_hub.constants", consts)
+    monkeypatch.setitem(sys.modules, "transformers.utils.hub", hub)
     _setup.offline_hubs()
     import os
 
     assert os.environ["HF_HUB_OFFLINE"] == "1" and os.environ["TRANSFORMERS_OFFLINE"] == "1"
-    assert consts.HF_HUB_OFFLINE is True
+    assert consts.HF_HUB_OFFLINE is True and hub._is_offline_mode is True
 
 
 def test_coerce_options_converts_command_line_strings(_setup):

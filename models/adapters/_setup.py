@@ -116,9 +116,13 @@ def offline_hubs() -> None:
     """
     for key, value in OFFLINE_ENV.items():
         os.environ.setdefault(key, value)
+    offline = parse_bool(os.environ["HF_HUB_OFFLINE"], "HF_HUB_OFFLINE")
     consts = sys.modules.get("huggingface_hub.constants")
     if consts is not None and hasattr(consts, "HF_HUB_OFFLINE"):
-        consts.HF_HUB_OFFLINE = parse_bool(os.environ["HF_HUB_OFFLINE"], "HF_HUB_OFFLINE")
+        consts.HF_HUB_OFFLINE = offline
+    hub = sys.modules.get("transformers.utils.hub")  # transformers keeps its own copy
+    if hub is not None and hasattr(hub, "_is_offline_mode"):
+        hub._is_offline_mode = offline
 
 
 @contextlib.contextmanager
