@@ -102,6 +102,16 @@ def main() -> None:
     if args.baseline:
         header.append("ratio baseline / this")
     lines = [
+        "## Command-line latency",
+        "",
+        "Target: `lexisg --help` and argument errors in under 0.5 s, bad inputs reported before any "
+        "heavy import. `lexisg_jax` and `lexisg_jax.cli` import no JAX, numpy or scipy; `demo`, `run` and "
+        "`eval` check their arguments, the output folder and the input files (`lexisg_jax.io.frame_scan`: "
+        "each frame file's header and end) before loading JAX. Each case is a fresh `python -m "
+        "lexisg_jax.cli ...` process (what the console script runs). In the baseline the truncated-frame "
+        "case ends with another error (the simulated front end's 'needs a dataset folder'), after JAX has "
+        "loaded: it has no frame scan and would meet the bad frame only while mapping.",
+        "",
         f"`python benchmarks/cli_latency.py --repeats {args.repeats}"
         + (f" --baseline {args.baseline}`" if args.baseline else "`"),
         "",

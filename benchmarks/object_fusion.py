@@ -140,7 +140,18 @@ def main() -> None:
                   flush=True)
     wall = time.perf_counter() - t_all
     load = open("/proc/loadavg").read().split()[:3]
-    lines = [f"`python benchmarks/object_fusion.py --worlds {args.worlds} --rooms {args.rooms} --fps {args.fps:g} "
+    lines = ["## One object per object: fusion across rooms and revisits", "",
+             "Each room batch lifts its own objects, so an object seen from two rooms, or on two visits "
+             "merged by a loop closure, came out two or three times. At the end of mapping, "
+             "`lexisg_jax.mapper.object_fusion` fuses same-label objects whose points overlap in 3D (30 % of "
+             "either object's points within 0.1 map units of the other's) into one, placed in the room that "
+             "contains its centroid. Before = the mapper with fusion off; after = fusion applied to that same "
+             "map. 'Visible GT' = furniture instances seen in at least one frame; 'claimed twice' = ground-truth "
+             "objects that two or more map objects fall on (each map object's aligned points vote for the "
+             "ground-truth instance of their nearest ground-truth points). OpenLex3D: top-5 category "
+             "frequencies, 5 cm voxels, against the world's simulated OpenLex3D ground truth. "
+             "Target: with noise off, the object count within 10 % of the visible ground truth.", "",
+             f"`python benchmarks/object_fusion.py --worlds {args.worlds} --rooms {args.rooms} --fps {args.fps:g} "
              f"--width {args.width} --height {args.height} --noise {args.noise}`", "",
              f"SIMULATED front end. Machine: {platform.machine()} {os.cpu_count()}-core CPU VM, shared "
              f"(load average {' '.join(load)} at the end); {wall / 60:.1f} min in all. Worlds: seeds 1..{args.worlds}.",

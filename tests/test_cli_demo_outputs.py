@@ -141,3 +141,16 @@ def test_run_without_ground_truth_draws_a_gravity_aligned_floor_plan(demo, tmp_p
     assert angle < 5.0, angle
     # Without the up estimate the first camera's y axis is "up" only by accident: far off.
     assert float(onp.degrees(onp.arccos(abs(floor_normal[2])))) > 45.0
+
+
+def test_run_on_a_dataset_writes_metrics_json(demo, tmp_path, capsys):
+    out, _ = demo
+    source = tmp_path / "source"
+    shutil.copytree(out / "dataset", source)
+    res = tmp_path / "res"
+    assert main(["run", str(source), "--out", str(res), "--reconstructor", "simulated", "--cues", "simulated",
+                 "--no-progress", "--max-frames", "60", "--no-objects"]) == EXIT_OK
+    text = capsys.readouterr().out
+    metrics = json.loads((res / "metrics.json").read_text(encoding="utf-8"))
+    assert metrics["simulated"] is True and metrics["lexisg"]["keyframes"] > 0
+    assert f"ATE RMSE: {metrics['lexisg']['ate_rmse']:.4f} m" in text

@@ -71,6 +71,10 @@ def map_sequence(
         if len(block) == chunk:
             flush()
     flush()
+    if bar is not None:  # the bar stays up (and says so) through the last room, the final solve and fusion
+        bar.set_postfix_str("closing the last room, final optimisation, object fusion")
+    result = mapper.finish()
     if bar is not None:
+        bar.set_postfix(rooms=sum(r.live for r in result.rooms))
         bar.close()
-    return mapper.finish()
+    return result
