@@ -102,7 +102,7 @@ def main() -> None:
     if args.baseline:
         header.append("ratio baseline / this")
     lines = [
-        "## Command-line latency",
+        "# Command-line latency",
         "",
         "Target: `lexisg --help` and argument errors in under 0.5 s, bad inputs reported before any "
         "heavy import. `lexisg_jax` and `lexisg_jax.cli` import no JAX, numpy or scipy; `demo`, `run` and "

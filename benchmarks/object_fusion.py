@@ -140,7 +140,7 @@ def main() -> None:
                   flush=True)
     wall = time.perf_counter() - t_all
     load = open("/proc/loadavg").read().split()[:3]
-    lines = ["## One object per object: fusion across rooms and revisits", "",
+    lines = ["# One object per object: fusion across rooms and revisits", "",
              "Each room batch lifts its own objects, so an object seen from two rooms, or on two visits "
              "merged by a loop closure, came out two or three times. At the end of mapping, "
              "`lexisg_jax.mapper.object_fusion` fuses same-label objects whose points overlap in 3D (30 % of "
