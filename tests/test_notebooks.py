@@ -1,23 +1,45 @@
-"""The notebooks run top to bottom (code cells executed in order in a fresh interpreter)."""
+"""The notebooks are the example scripts, and they run (nbclient, at a small size).
+
+Every ``notebooks/*.ipynb`` is built from ``examples/<same name>.py``
+(``scripts/make_notebooks.py``); here each is checked to hold the script's cells, then
+executed in a fresh kernel with ``LEXISG_EXAMPLE_SIZE=small`` and must end without an
+error, print no NaN and draw at least one figure.
+"""
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
+import importlib.util
+import os
 from pathlib import Path
 
+import nbformat
 import pytest
 
-NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
+ROOT = Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("make_notebooks", ROOT / "scripts" / "make_notebooks.py")
+make_notebooks = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(make_notebooks)
+
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
-def test_notebook_runs(path: Path):
-    cells = json.loads(path.read_text())["cells"]
-    code = "\n\n".join("".join(c["source"]) for c in cells if c["cell_type"] == "code")
-    assert code.strip()
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert "nan" not in out.stdout.lower()
+def test_every_notebook_is_an_example_script():
+    scripts = {p.stem for p in make_notebooks.notebook_scripts()}
+    assert {p.stem for p in NOTEBOOKS} == scripts
+    assert len(scripts) >= 5
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_matches_script_and_runs(path: Path, tmp_path: Path):
+    nb = nbformat.read(path, as_version=4)
+    expected = make_notebooks.script_cells((ROOT / "examples" / f"{path.stem}.py").read_text())
+    assert [(c.cell_type, c.source) for c in nb.cells] == expected, "regenerate: python scripts/make_notebooks.py"
+    env = dict(os.environ, LEXISG_EXAMPLE_SIZE="small", LEXISG_EXAMPLE_OUT=str(tmp_path / "out"),
+               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.pop("MPLBACKEND", None)  # the kernel's inline backend turns figures into outputs
+    run = make_notebooks.build(ROOT / "examples" / f"{path.stem}.py")
+    make_notebooks.execute(run, ROOT / "notebooks", env, timeout=600)
+    outputs = [o for c in run.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+    text = "".join(o.get("text", "") for o in outputs if o.output_type == "stream" and o.name == "stdout")
+    assert text.strip() and "nan" not in text.lower()
+    assert any("image/png" in o.get("data", {}) for o in outputs), "the notebook draws no figure"

@@ -109,12 +109,12 @@ def _chain(meas: jax.Array, anchor_pose: jax.Array, num_rooms, n: int) -> jax.Ar
     return jnp.concatenate([anchor_pose[None], rest], axis=0)
 
 
-def _fused_edges(rel, pair_noise, pair_outlier, sig7, params: EdgeFusionParams):
+def _fused_edges(rel, pair_noise, pair_outlier, sig7, factor, params: EdgeFusionParams):
     """Fuse the ``P`` pair estimates of every edge: ``(E, 8)`` measured, ``(E, 7, 7)``."""
     garbage = jnp.asarray(
         [OUTLIER_SIGMA[0]] * 3 + [OUTLIER_SIGMA[1]] * 3 + [OUTLIER_SIGMA[2]], rel.dtype
     )
-    noise = pair_noise * jnp.where(pair_outlier[..., None], garbage, sig7)
+    noise = pair_noise * jnp.where(pair_outlier[..., None], garbage, sig7 * factor[:, None, None])
 
     def one(r, d):
         samples = Sim3(r[None]) @ Sim3.exp(d)
@@ -132,11 +132,13 @@ def _one_graph(scene: SceneBatch, knobs: Knobs) -> RoomPoseGraph:
     else:
         sig7 = _tangent_sigma(scene.sigma) * knobs.noise_scale
         if knobs.fusion is None:
-            measured = (Sim3(scene.relative) @ Sim3.exp(scene.unit_noise * sig7)).normalize().wxyz_xyz_logs
+            noise = scene.unit_noise * sig7 * scene.noise_factor[:, None]
+            measured = (Sim3(scene.relative) @ Sim3.exp(noise)).normalize().wxyz_xyz_logs
             sqrt_info = jnp.broadcast_to(jnp.diag(1.0 / sig7), g.edges.sqrt_info.shape)
         else:
             measured, sqrt_info = _fused_edges(
-                scene.relative, scene.pair_noise, scene.pair_outlier, sig7, knobs.fusion
+                scene.relative, scene.pair_noise, scene.pair_outlier, sig7, scene.noise_factor,
+                knobs.fusion,
             )
         valid = g.edges.valid
         ident = jnp.zeros(8, measured.dtype).at[0].set(1.0)

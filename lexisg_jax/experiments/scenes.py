@@ -33,7 +33,7 @@ from jax import numpy as jnp
 from tqdm.auto import tqdm
 
 from ..errors import LexisgError
-from ..graph import RoomPoseGraph, capacity_bucket, edge_capacity, node_capacity, pad_graph
+from ..graph import EdgeKind, RoomPoseGraph, capacity_bucket, edge_capacity, node_capacity, pad_graph
 from ..random_graphs import random_room_graph
 from ..sim3 import Sim3
 
@@ -58,7 +58,10 @@ class SceneBatch:
     unit_noise: jax.Array
     """``(S, E, 7)`` standard-normal noise of each measurement (zero for file scenes)."""
     sigma: jax.Array
-    """``(S, 3)`` noise standard deviations: translation, rotation, log-scale."""
+    """``(S, 3)`` nominal noise standard deviations (translation, rotation, log-scale):
+    the square-root information is built from them."""
+    noise_factor: jax.Array
+    """``(S, E)`` the true noise of each edge is ``noise_factor`` times the nominal."""
     pair_noise: jax.Array
     """``(S, E, P, 7)`` standard-normal noise of the per-frame pair estimates."""
     pair_outlier: jax.Array
@@ -143,6 +146,7 @@ def _stack(graphs: Sequence[RoomPoseGraph], ground_truth, parts: list[dict], num
         relative=f([_pad_to(p["relative"], ec, ident) for p in parts]),
         unit_noise=f([_pad_to(p["unit_noise"], ec, 0.0) for p in parts]),
         sigma=f(sigma),
+        noise_factor=f([_pad_to(p["noise_factor"], ec, 1.0) for p in parts]),
         pair_noise=f([_pad_to(p["pair_noise"], ec, 0.0) for p in parts]),
         pair_outlier=jnp.asarray(onp.stack([_pad_to(p["pair_outlier"], ec, False) for p in parts])),
         cue_scores=f([_pad_to(p["cue_scores"], tc, 0.0) for p in parts]),
@@ -163,6 +167,7 @@ def make_scenes(
     translation_noise: float = 0.05,
     log_scale_noise: float = 0.02,
     loop_closure_fraction: float = 0.25,
+    loop_closure_noise: float = 1.0,
     pairs: int = 16,
     outlier_fraction: float = 0.2,
     frames_per_room: tuple[int, int] = (30, 60),
@@ -175,8 +180,10 @@ def make_scenes(
     Scene ``k`` is ``random_room_graph(n_k, seed + k, ...)`` with ``n_k`` rooms (the
     given number, or drawn uniformly from the ``(low, high)`` range), plus ``pairs``
     pair estimates per edge (a fraction ``outlier_fraction`` of them outliers) and a
-    simulated cue-score walk (see the module docstring). A tqdm bar shows the
-    host-side generation when ``progress``.
+    simulated cue-score walk (see the module docstring). ``loop_closure_noise``
+    multiplies the true noise of the loop-closure measurements while their square-root
+    information stays the nominal one (a front end whose loop closures are worse than
+    it reports). A tqdm bar shows the host-side generation when ``progress``.
     """
     if num_scenes < 1:
         raise LexisgError("num_scenes: must be at least 1")
@@ -197,10 +204,18 @@ def make_scenes(
         )
         graphs.append(sample.graph)
         gts.append(onp.asarray(sample.ground_truth.wxyz_xyz_logs))
-        parts.append(_scene_arrays(sample, seed + k, sig, pairs, outlier_fraction,
-                                   frames_per_room, spikes_per_room))
-    return _stack(graphs, gts, parts, counts, onp.arange(num_scenes) + seed,
-                  onp.broadcast_to(sig, (num_scenes, 3)), onp.ones(num_scenes, bool), True)
+        part = _scene_arrays(sample, seed + k, sig, pairs, outlier_fraction, frames_per_room,
+                             spikes_per_room)
+        kind = onp.asarray(sample.graph.edges.kind)
+        part["noise_factor"] = onp.where(kind == EdgeKind.LOOP_CLOSURE, loop_closure_noise, 1.0)
+        parts.append(part)
+    batch = _stack(graphs, gts, parts, counts, onp.arange(num_scenes) + seed,
+                   onp.broadcast_to(sig, (num_scenes, 3)), onp.ones(num_scenes, bool), True)
+    if loop_closure_noise != 1.0:  # the stored graphs carry the true (scaled) noise
+        from .run import build_graphs
+
+        batch = jdc.replace(batch, graph=jax.jit(build_graphs)(batch))
+    return batch
 
 
 def scenes_from_graphs(
@@ -224,6 +239,7 @@ def scenes_from_graphs(
         e = edge_capacity(g)
         parts.append(dict(
             relative=onp.asarray(g.edges.measured.wxyz_xyz_logs), unit_noise=onp.zeros((e, 7)),
+            noise_factor=onp.ones(e),
             pair_noise=onp.zeros((e, 1, 7)), pair_outlier=onp.zeros((e, 1), bool),
             cue_scores=onp.zeros(1), boundaries=onp.zeros(0, int),
         ))
