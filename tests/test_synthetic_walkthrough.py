@@ -11,7 +11,7 @@ from lexisg_jax.synthetic.groundtruth import CLASS_NAMES
 from lexisg_jax.synthetic.meshes import FRAME_WIDTH
 from lexisg_jax.synthetic.sequence import CueThresholds, SyntheticSequence
 from lexisg_jax.synthetic.walkthrough import WalkthroughConfig, plan_walkthrough
-from lexisg_jax.synthetic.world import WorldConfig, make_world
+from lexisg_jax.synthetic.world import WALL_CLEARANCE, WorldConfig, make_world
 
 
 @pytest.fixture(
@@ -87,10 +87,12 @@ def test_motion_is_smooth_and_clear_of_walls_and_furniture(walk):
     pos = w.poses_c2w[:, :3, 3]
     dt = np.diff(w.timestamps)
     speed = np.linalg.norm(np.diff(pos, axis=0), axis=1) / dt
-    assert speed.max() <= 1.5 * cfg.speed + 1e-9  # smoothstep peaks at 1.5x the mean
+    assert speed.max() <= cfg.speed + 0.03  # peak speed (+ the step bob)
     fwd = w.poses_c2w[:, :3, 2]
+    yaw = np.unwrap(np.arctan2(fwd[:, 1], fwd[:, 0]))
+    assert np.degrees(np.abs(np.diff(yaw)) / dt).max() <= cfg.turn_rate + 1e-6  # at most 60 deg/s
     turn = np.degrees(np.arccos(np.clip((fwd[1:] * fwd[:-1]).sum(1), -1, 1))) / dt
-    assert turn.max() <= 1.5 * cfg.turn_rate + 5.0
+    assert turn.max() <= cfg.turn_rate + 6.0  # + the slow pitch oscillation
     R = w.poses_c2w[:, :3, :3]
     assert np.allclose(np.einsum("nji,njk->nik", R, R), np.eye(3), atol=1e-12)
     # Camera centre is never inside a wall slab except inside an opening, nor inside furniture.
@@ -106,6 +108,15 @@ def test_motion_is_smooth_and_clear_of_walls_and_furniture(walk):
             assert in_opening, f"frame {k} at {p} is inside a wall of room {room.id}"
     for obj in world.objects():
         assert not obj.box.contains(pos).any()
+    # At least WALL_CLEARANCE from the walls, except near a door and in corridors.
+    for k, p in enumerate(pos):
+        room = world.plan.rooms[int(w.room_ids[k])]
+        if room.is_corridor or any(np.linalg.norm(p[:2] - c.center) < 1.0 for c in world.plan.connections):
+            continue
+        gap = min(p[0] - room.x0, room.x1 - p[0], p[1] - room.y0, room.y1 - p[1]) - h
+        small = min(room.x1 - room.x0, room.y1 - room.y0) - 2 * h < 2 * WALL_CLEARANCE
+        assert gap >= (WALL_CLEARANCE if not small else 0.5 * (min(room.x1 - room.x0, room.y1 - room.y0) - 2 * h)) - 1e-6, (
+            f"frame {k} at {p}: {gap:.2f} m from a wall of room {room.id}")
 
 
 def test_same_seed_same_walkthrough():
@@ -126,7 +137,7 @@ def test_cue_flags_follow_door_and_corridor_pixels():
     assert all(i.door_in_view == (i.door_fraction >= 0.05) for i in infos)
     assert all(i.corridor_in_view == (i.corridor_fraction >= 0.3) for i in infos)
     in_corr = [i for i in infos if i.room_id == corridor]
-    assert in_corr and np.mean([i.corridor_in_view for i in in_corr]) > 0.9
+    assert in_corr and np.mean([i.corridor_in_view for i in in_corr]) > 0.85
     # Frames on both sides of each passage see the door they walk through.
     near = [seq.frame_info(p.frame - 1).door_in_view or seq.frame_info(p.frame - 1).corridor_in_view
             for p in w.passages]

@@ -84,9 +84,10 @@ def test_same_seed_same_world_bit_for_bit():
     c = make_world(WorldConfig(seed=12))
     assert np.array_equal(a.mesh.vertices, b.mesh.vertices)
     assert np.array_equal(a.mesh.faces, b.mesh.faces)
-    for name in ("face_instance", "face_class", "face_room", "face_color_a", "face_pattern", "face_period"):
+    for name in ("face_instance", "face_class", "face_room", "face_texture", "face_uv", "face_tint"):
         assert np.array_equal(getattr(a, name), getattr(b, name))
     assert a.instances == b.instances
+    assert a.atlas.names == b.atlas.names and np.array_equal(a.atlas.texels, b.atlas.texels)
     assert a.mesh.vertices.shape != c.mesh.vertices.shape or not np.array_equal(a.mesh.vertices, c.mesh.vertices)
 
 
@@ -106,8 +107,8 @@ def test_labels_instances_and_object_boxes():
             assert room.contains(v[:, :2]).all()
     labels = {i.label for i in world.objects()}
     assert len(labels) >= 6
-    # Room textures differ between rooms (wall colours).
-    walls = {info.room_id: world.face_color_a[world.face_instance == iid][0]
+    # Room textures differ between rooms (wall tints).
+    walls = {info.room_id: world.face_tint[world.face_instance == iid][0]
              for iid, info in world.instances.items() if info.label == "wall"}
     cols = np.array(list(walls.values()))
     d = np.linalg.norm(cols[:, None] - cols[None], axis=-1)
@@ -117,6 +118,8 @@ def test_labels_instances_and_object_boxes():
 def test_furniture_keeps_hubs_clear():
     world = make_world(WorldConfig(seed=4, plan=FloorPlanConfig(n_rooms=8)))
     for obj in world.objects():
+        if obj.label == "rug":  # 1 cm on the floor: the camera walks over it
+            continue
         hub = world.hubs[obj.room_id]
         c = np.asarray(obj.box.center[:2])
         R = np.asarray(obj.box.rotation)[:2, :2]

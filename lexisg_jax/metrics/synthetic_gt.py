@@ -82,6 +82,12 @@ CLASS_SYNONYMS: Dict[str, Tuple[str, ...]] = {
     "desk": ("desk",),
     "tv": ("tv", "television"),
     "lamp": ("lamp", "floor lamp"),
+    "book": ("book", "books"),
+    "cup": ("cup", "mug"),
+    "box": ("box", "cardboard box"),
+    "picture": ("picture", "painting", "poster", "picture frame"),
+    "window": ("window",),
+    "rug": ("rug", "carpet"),
 }
 
 #: (class, room kind) -> extra synonyms the room gives the object.

@@ -42,6 +42,12 @@ CLASS_NAMES: Tuple[str, ...] = (
     "desk",
     "tv",
     "lamp",
+    "book",
+    "cup",
+    "box",
+    "picture",
+    "window",
+    "rug",
 )
 #: Classes that are building structure rather than objects.
 STRUCTURE_CLASSES: Tuple[str, ...] = ("void", "floor", "wall", "ceiling", "door_frame")

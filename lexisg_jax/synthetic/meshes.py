@@ -16,8 +16,8 @@ samples exposed faces only.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Callable, Dict, List, Sequence, Tuple
+from dataclasses import dataclass, field
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import trimesh
@@ -42,6 +42,10 @@ class Part:
     room: int
     material: Material
     exposed: np.ndarray
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    """The part's local axes (world from local): the planar texture mapping follows them."""
+    uv: Optional[np.ndarray] = None
+    """``(F, 2, 4)`` texture mapping of a ``"fit"`` material (None: planar)."""
 
 
 def _rz(yaw: float) -> np.ndarray:
@@ -67,9 +71,14 @@ def sphere_mesh(center: Sequence[float], radii: Sequence[float]):
     return np.asarray(m.vertices) * np.asarray(radii) + np.asarray(center), np.asarray(m.faces)
 
 
-def _merge(pieces: List[Tuple[np.ndarray, np.ndarray]]) -> Tuple[np.ndarray, np.ndarray]:
+def _tag(piece: Tuple[np.ndarray, np.ndarray], tag: str) -> Tuple[np.ndarray, np.ndarray, str]:
+    """A piece drawn with the object's ``tag`` material instead of its main one."""
+    return piece[0], piece[1], tag
+
+
+def _merge(pieces: Sequence[Tuple]) -> Tuple[np.ndarray, np.ndarray]:
     verts, faces, off = [], [], 0
-    for v, f in pieces:
+    for v, f, *_ in pieces:
         verts.append(v)
         faces.append(f + off)
         off += len(v)
@@ -213,9 +222,9 @@ def _chair(w: float, d: float, h: float) -> Pieces:
 def _bed(w: float, d: float, h: float) -> Pieces:
     return [
         box_mesh((-w / 2, -d / 2, 0), (w / 2, d / 2, 0.3)),
-        box_mesh((-w / 2 + 0.03, -d / 2 + 0.03, 0.3), (w / 2 - 0.03, d / 2 - 0.1, 0.5)),
+        _tag(box_mesh((-w / 2 + 0.03, -d / 2 + 0.03, 0.3), (w / 2 - 0.03, d / 2 - 0.1, 0.5)), "fabric"),
         box_mesh((-w / 2, d / 2 - 0.08, 0), (w / 2, d / 2, h)),
-        box_mesh((-w / 2 + 0.15, d / 2 - 0.55, 0.5), (w / 2 - 0.15, d / 2 - 0.15, 0.62)),
+        _tag(box_mesh((-w / 2 + 0.15, d / 2 - 0.55, 0.5), (w / 2 - 0.15, d / 2 - 0.15, 0.62)), "accent"),
     ]
 
 
@@ -225,6 +234,8 @@ def _sofa(w: float, d: float, h: float) -> Pieces:
         box_mesh((-w / 2, d / 2 - 0.2, 0.42), (w / 2, d / 2, h)),
         box_mesh((-w / 2, -d / 2, 0.42), (-w / 2 + 0.18, d / 2 - 0.2, 0.62)),
         box_mesh((w / 2 - 0.18, -d / 2, 0.42), (w / 2, d / 2 - 0.2, 0.62)),
+        _tag(box_mesh((-w / 4 - 0.2, d / 2 - 0.35, 0.42), (-w / 4 + 0.2, d / 2 - 0.2, 0.78)), "accent"),
+        _tag(box_mesh((w / 4 - 0.2, d / 2 - 0.35, 0.42), (w / 4 + 0.2, d / 2 - 0.2, 0.78)), "accent"),
     ]
 
 
@@ -242,8 +253,12 @@ def _shelf(w: float, d: float, h: float) -> Pieces:
         box_mesh((w / 2 - 0.03, -d / 2, 0), (w / 2, d / 2, h)),
         box_mesh((-w / 2, d / 2 - 0.02, 0), (w / 2, d / 2, h)),
     ]
-    for z in np.linspace(0.05, h - 0.03, 5):
+    levels = np.linspace(0.05, h - 0.03, 5)
+    for z in levels:
         out.append(box_mesh((-w / 2 + 0.03, -d / 2, z - 0.015), (w / 2 - 0.03, d / 2 - 0.02, z + 0.015)))
+    for z0, z1 in zip(levels[:-1], levels[1:]):  # a row of books on every shelf
+        top = z0 + 0.015 + 0.85 * (z1 - z0 - 0.03)
+        out.append(_tag(box_mesh((-w / 2 + 0.04, -d / 2 + 0.03, z0 + 0.015), (w / 2 - 0.04, d / 2 - 0.03, top)), "books"))
     return out
 
 
@@ -251,7 +266,7 @@ def _plant(w: float, d: float, h: float) -> Pieces:
     r = min(w, d) / 2
     return [
         cylinder_mesh((0, 0), 0.45 * r, 0.0, 0.35),
-        sphere_mesh((0, 0, 0.35 + (h - 0.35) / 2), (r, r, (h - 0.35) / 2)),
+        _tag(sphere_mesh((0, 0, 0.35 + (h - 0.35) / 2), (r, r, (h - 0.35) / 2)), "leaves"),
     ]
 
 
@@ -274,6 +289,7 @@ def _tv(w: float, d: float, h: float) -> Pieces:
     return [
         box_mesh((-w / 2, -d / 2, 0), (w / 2, d / 2, 0.5)),
         box_mesh((-w / 2 + 0.05, d / 2 - 0.08, 0.55), (w / 2 - 0.05, d / 2 - 0.03, h)),
+        _tag(box_mesh((-w / 2 + 0.08, d / 2 - 0.085, 0.58), (w / 2 - 0.08, d / 2 - 0.08, h - 0.03)), "screen"),
         box_mesh((-0.05, d / 2 - 0.08, 0.5), (0.05, d / 2 - 0.03, 0.55)),
     ]
 
@@ -283,7 +299,7 @@ def _lamp(w: float, d: float, h: float) -> Pieces:
     return [
         cylinder_mesh((0, 0), r * 0.8, 0.0, 0.03),
         cylinder_mesh((0, 0), 0.02, 0.03, h - 0.3, sections=8),
-        cylinder_mesh((0, 0), r, h - 0.3, h),
+        _tag(cylinder_mesh((0, 0), r, h - 0.3, h), "fabric"),
     ]
 
 
@@ -304,6 +320,21 @@ FURNITURE: Dict[str, Callable[[float, float, float], Pieces]] = {
 }
 
 
+def _book(w: float, d: float, h: float) -> Pieces:
+    return [_tag(box_mesh((-w / 2, -d / 2, 0), (w / 2, d / 2, h)), "books")]
+
+
+def _cup(w: float, d: float, h: float) -> Pieces:
+    return [cylinder_mesh((0, 0), min(w, d) / 2, 0.0, h, sections=12)]
+
+
+def _box(w: float, d: float, h: float) -> Pieces:
+    return [box_mesh((-w / 2, -d / 2, 0), (w / 2, d / 2, h))]
+
+
+FURNITURE.update({"book": _book, "cup": _cup, "box": _box})
+
+
 def furniture_parts(
     label: str,
     size: Tuple[float, float, float],
@@ -311,12 +342,26 @@ def furniture_parts(
     yaw: float,
     instance: int,
     room: int,
-    material: Material,
+    materials: Dict[str, Material],
     height: float,
-) -> Tuple[Part, np.ndarray, np.ndarray]:
-    """One object; returns the part and its local bounds ``(lo, hi)`` (3,) each."""
-    v, f = _merge(FURNITURE[label](*size))
+    base: float = 0.0,
+) -> Tuple[List[Part], np.ndarray, np.ndarray]:
+    """One object standing at height ``base``; returns its parts (one per material
+    tag: ``materials["main"]`` and any tagged pieces) and its local bounds ``(lo, hi)``."""
+    pieces = FURNITURE[label](*size)
+    v, f = _merge(pieces)
     lo, hi = v.min(axis=0), v.max(axis=0)
-    world_v = v @ _rz(yaw).T + np.array([center_xy[0], center_xy[1], 0.0])
-    part = Part(world_v, f, instance, class_id(label), room, material, _exposed_floor_level(world_v, f, height))
-    return part, lo, hi
+    R = _rz(yaw)
+    shift = np.array([center_xy[0], center_xy[1], base])
+    groups: Dict[str, list] = {}
+    for p in pieces:
+        groups.setdefault(p[2] if len(p) > 2 else "main", []).append(p)
+    parts = []
+    for tag, group in groups.items():
+        gv, gf = _merge(group)
+        wv = gv @ R.T + shift
+        mat = materials.get(tag, materials["main"])
+        parts.append(Part(wv, gf, instance, class_id(label), room, mat, _exposed_floor_level(wv, gf, height), R))
+    lo = lo + np.array([0, 0, base])
+    hi = hi + np.array([0, 0, base])
+    return parts, lo, hi

@@ -13,9 +13,13 @@ camera reports), not the length of the ray: the camera-frame ray of pixel
 :mod:`lexisg_jax.synthetic.camera`), and the point it hits is ``depth`` times that
 ray. Pixels whose ray hits nothing get depth 0, instance 0 and class 0 (void).
 
-Shading: ``texture(position) * (ambient + (1 - ambient) * |n . sun|)`` with a mild
-distance fall-off (:func:`lexisg_jax.synthetic.textures.shade`); no shadows or
-secondary rays.
+Shading (:mod:`lexisg_jax.synthetic.lighting`): the texel of each hit at the mip
+level of its pixel footprint, lit by its room's ceiling light (colour, power,
+inverse-square fall-off, Lambert term), soft shadows from a second set of Embree
+rays cast at half resolution towards jittered points of the light, ambient light
+darkened in the room's corners; then the camera: auto exposure, vignetting, shot
+and read noise, gamma. ``Renderer(world, shadows=False, noise=False)`` turns the
+extra rays and the noise off.
 """
 
 from __future__ import annotations
@@ -36,7 +40,7 @@ except ImportError:  # embreex missing: trimesh's pure-numpy caster (slow, same 
 
 from ..errors import field_error
 from .camera import PinholeCamera
-from .textures import shade
+from .lighting import CameraEffects, shade
 from .world import World
 
 __all__ = ["Frame", "Renderer", "look_at"]
@@ -88,8 +92,10 @@ def _check_pose(pose: np.ndarray) -> np.ndarray:
 class Renderer:
     """Renders views of one :class:`~lexisg_jax.synthetic.world.World`."""
 
-    def __init__(self, world: World) -> None:
+    def __init__(self, world: World, shadows: bool = True, effects: CameraEffects = CameraEffects()) -> None:
         self.world = world
+        self.shadows = bool(shadows)
+        self.effects = effects
         self._intersector = RayMeshIntersector(world.mesh)
         tris = np.asarray(world.mesh.triangles, dtype=np.float64)
         n = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
@@ -136,33 +142,33 @@ class Renderer:
         w = self.world
         safe = np.maximum(tri, 0)
         pts = dirs * depth[:, None] + pose[:3, 3]
-        rgb = shade(
-            pts,
-            normals,
-            np.take(w.face_color_a, safe, axis=0),
-            np.take(w.face_color_b, safe, axis=0),
-            np.take(w.face_pattern, safe),
-            np.take(w.face_period, safe),
-            depth,
-        )
+        rgb = shade(self, camera, pose, pts, dirs, normals, safe, depth, miss)
         instance = np.take(w.face_instance, safe)
         semantic = np.take(w.face_class, safe)
         room = np.take(w.face_room, safe)
         if miss.any():
-            rgb[miss] = 0.0
+            rgb[miss] = 0
             instance[miss] = 0
             semantic[miss] = 0
             room[miss] = -1
         H, W = camera.height, camera.width
-        rgb *= np.float32(255.0)
         return Frame(
-            rgb=np.rint(rgb, out=rgb).astype(np.uint8).reshape(H, W, 3),
+            rgb=rgb.reshape(H, W, 3),
             depth=depth.reshape(H, W),
             instance=instance.reshape(H, W),
             semantic=semantic.reshape(H, W),
             face=tri.reshape(H, W),
             room=room.reshape(H, W),
         )
+
+    def first_hit(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        """Ray parameter ``t`` of the first hit of ``origins + t dirs`` (inf: none)."""
+        tri = np.asarray(self._intersector.intersects_first(origins, dirs), dtype=np.int64)
+        safe = np.maximum(tri, 0)
+        n = np.take(self._normals, safe, axis=0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (np.take(self._offsets, safe) - np.einsum("ij,ij->i", n, origins)) / np.einsum("ij,ij->i", n, dirs)
+        return np.where((tri >= 0) & (t > 0), t, np.inf)
 
     def plane_of(self, tri: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         """Unit normals ``(N, 3)`` and offsets ``(N,)`` (``n . x = offset``) of triangles."""

@@ -41,16 +41,23 @@ class WalkthroughConfig:
     seed: int = 0
     eye_height: float = 1.5
     speed: float = 0.8
-    """Walking speed, m/s."""
+    """Peak walking speed, m/s."""
     turn_rate: float = 60.0
-    """Yaw rate, deg/s."""
+    """Peak yaw rate, deg/s."""
     fps: float = 30.0
     pitch: float = -10.0
     """Mean pitch (negative looks down), degrees."""
     pitch_amplitude: float = 6.0
     """Amplitude of a slow pitch oscillation (period 7 s), degrees."""
     look_around: float = 360.0
-    """Yaw sweep at a room's hub on the first visit (half of it on revisits), degrees."""
+    """Yaw sweep at a room's hub on the first visit (half of it, there and back, on
+    revisits), degrees."""
+    bob_amplitude: float = 0.012
+    """Vertical step bob while walking, metres."""
+    roll_amplitude: float = 0.8
+    """Roll sway while walking, degrees."""
+    step_rate: float = 1.8
+    """Steps per second."""
     revisits: int = 2
     """Extra trips to earlier rooms after the depth-first tour."""
     n_frames: Optional[int] = None
@@ -84,14 +91,19 @@ class Walkthrough:
         return int(self.poses_c2w.shape[0])
 
 
-def camera_poses(positions: np.ndarray, yaw: np.ndarray, pitch: np.ndarray) -> np.ndarray:
+def camera_poses(positions: np.ndarray, yaw: np.ndarray, pitch: np.ndarray,
+                 roll: Optional[np.ndarray] = None) -> np.ndarray:
     """Camera-to-world ``(N, 4, 4)`` (OpenCV axes) at ``(N, 3)`` positions, looking
-    along heading ``yaw`` (about +z, from +x) tilted up by ``pitch`` (radians)."""
+    along heading ``yaw`` (about +z, from +x) tilted up by ``pitch``, rolled by
+    ``roll`` about the optical axis (radians)."""
     yaw, pitch = np.asarray(yaw, float), np.asarray(pitch, float)
     cp, sp = np.cos(pitch), np.sin(pitch)
     f = np.stack([np.cos(yaw) * cp, np.sin(yaw) * cp, sp], axis=-1)
     r = np.stack([np.sin(yaw), -np.cos(yaw), np.zeros_like(yaw)], axis=-1)
     d = np.cross(f, r)
+    if roll is not None:
+        cr, sr = np.cos(roll)[:, None], np.sin(roll)[:, None]
+        r, d = cr * r + sr * d, cr * d - sr * r
     T = np.tile(np.eye(4), (len(yaw), 1, 1))
     T[:, :3, :3] = np.stack([r, d, f], axis=-1)
     T[:, :3, 3] = positions
@@ -197,63 +209,74 @@ def plan_walkthrough(world: World, config: WalkthroughConfig = WalkthroughConfig
         if c_out is not None:
             add(world.approach_point(c_out.id, room), room)
 
-    # Key poses: rotate in place towards the next leg, then move along it.
+    # Key poses: the camera looks where it goes next (the yaw at a key point is the
+    # heading of the leg leaving it) and turns while it walks; a look-around turns in
+    # place at the hub.
     pts: List[np.ndarray] = []
-    yaws: List[float] = []
     krooms: List[int] = []
-    yaw = None
-    p0 = keys[0][0]
-    for i, (p, room, sweep) in enumerate(keys):
-        if i > 0:
-            d = p - pts[-1]
-            dist = float(np.linalg.norm(d))
-            if dist > 1e-6:
-                target = float(np.arctan2(d[1], d[0]))
-                if yaw is None:
-                    yaw = target
-                    yaws[-1] = yaw
-                dy = (target - yaw + np.pi) % (2 * np.pi) - np.pi
-                if abs(dy) > 1e-6:
-                    yaw += dy
-                    pts.append(pts[-1])
-                    yaws.append(yaw)
-                    krooms.append(krooms[-1])
-                pts.append(p)
-                yaws.append(yaw)
-                krooms.append(room)
-        else:
-            pts.append(p0)
-            yaws.append(0.0)
-            krooms.append(room)
-        if sweep > 0:
-            if yaw is None:
-                yaw = float(rng.uniform(-np.pi, np.pi))
-                yaws[-1] = yaw
-            n_steps = max(1, int(np.ceil(sweep / 90.0)))
-            direction = 1.0 if rng.random() < 0.5 else -1.0
-            for _ in range(n_steps):
-                yaw += direction * np.radians(sweep) / n_steps
-                pts.append(pts[-1])
-                yaws.append(yaw)
-                krooms.append(krooms[-1])
+    sweeps: List[float] = []
+    for p, room, sweep in keys:
+        if pts and np.linalg.norm(p - pts[-1]) < 1e-6 and not sweep:
+            continue
+        pts.append(np.asarray(p, float))
+        krooms.append(room)
+        sweeps.append(sweep)
     if len(pts) < 2:
         raise field_error("walkthrough", None, "the tour has no motion (a single room without openings?)")
-    P = np.array(pts)
-    Y = np.array(yaws)
+    head = []
+    for i in range(len(pts)):
+        j = i + 1
+        while j < len(pts) and np.linalg.norm(pts[j] - pts[i]) < 1e-6:
+            j += 1
+        if j < len(pts):
+            d = pts[j] - pts[i]
+            head.append(float(np.arctan2(d[1], d[0])))
+        else:
+            head.append(head[-1] if head else 0.0)
+    P: List[np.ndarray] = []
+    Y: List[float] = []
+    R: List[int] = []
+    yaw = head[0]
+    for i, p in enumerate(pts):
+        yaw += (head[i] - yaw + np.pi) % (2 * np.pi) - np.pi
+        P.append(p)
+        Y.append(yaw)
+        R.append(krooms[i])
+        if sweeps[i] > 0:
+            direction = 1.0 if rng.random() < 0.5 else -1.0
+            if sweeps[i] >= 359.0:
+                turns = [direction * np.radians(sweeps[i]) / 4] * 4
+            else:  # there and back
+                half = direction * np.radians(sweeps[i]) / 2
+                turns = [half, -half]
+            for t in turns:
+                yaw += t
+                P.append(p)
+                Y.append(yaw)
+                R.append(krooms[i])
+    P = np.array(P)
+    Y = np.array(Y)
     seg_len = np.linalg.norm(np.diff(P, axis=0), axis=1)
     seg_turn = np.abs(np.diff(Y))
-    dur = np.maximum(seg_len / config.speed, np.degrees(seg_turn) / config.turn_rate)
+    # Smoothstep peaks at 1.5x the mean rate: durations keep the peak within the limits.
+    dur = np.maximum(1.5 * seg_len / config.speed, 1.5 * np.degrees(seg_turn) / config.turn_rate)
     dur = np.maximum(dur, 1e-3)
     tk = np.concatenate([[0.0], np.cumsum(dur)])
     total = tk[-1]
     n = config.n_frames if config.n_frames is not None else int(np.floor(total * config.fps)) + 1
     times = np.linspace(0.0, total, n)
     seg = np.clip(np.searchsorted(tk, times, side="right") - 1, 0, len(dur) - 1)
-    s = _smoothstep(np.clip((times - tk[seg]) / dur[seg], 0.0, 1.0))
+    x = np.clip((times - tk[seg]) / dur[seg], 0.0, 1.0)
+    s = _smoothstep(x)
     pos = P[seg] + (P[seg + 1] - P[seg]) * s[:, None]
     yaw_t = Y[seg] + (Y[seg + 1] - Y[seg]) * s
+    # Walking: a step bob (vertical, ~2 steps/s) and a slight roll, scaled by speed.
+    gait = np.clip(seg_len[seg] * 6 * x * (1 - x) / dur[seg] / config.speed, 0.0, 1.0)
+    bob = config.bob_amplitude * gait * np.sin(2 * np.pi * config.step_rate * times)
+    roll = np.radians(config.roll_amplitude) * gait * np.sin(np.pi * config.step_rate * times)
     pitch_t = np.radians(config.pitch + config.pitch_amplitude * np.sin(2 * np.pi * times / 7.0))
-    poses = camera_poses(np.column_stack([pos, np.full(n, config.eye_height)]), yaw_t, pitch_t)
+    poses = camera_poses(np.column_stack([pos, config.eye_height + bob]), yaw_t, pitch_t, roll)
+    krooms = R
 
     # Room of each frame: geometric containment; on a shared wall line, the leg's room.
     key_room = np.array(krooms)

@@ -22,10 +22,14 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 import trimesh
 
+from ..errors import field_error
+
 from .floorplan import FloorPlan, FloorPlanConfig, Room, generate_floorplan
 from .groundtruth import CLASS_NAMES, InstanceInfo, OrientedBox, class_id
+from .decor import clutter_spots, rug_part, wall_decor_parts, wall_spots
+from .materials import RoomLight, decor_images, object_materials, room_light, room_materials
 from .meshes import Part, door_frame_parts, furniture_parts, structure_parts
-from .textures import Material, object_material, pattern_value, room_materials
+from .textures import TEXTURE_SIZE, Material, TextureAtlas, face_uv
 
 __all__ = ["FURNISHING", "World", "WorldConfig", "make_world"]
 
@@ -74,7 +78,23 @@ FURNISHING: Dict[str, List[Tuple[str, Tuple[float, float], Tuple[float, float], 
 LANE_CLEARANCE = 0.5
 HUB_CLEARANCE = 0.65
 #: How far into a room the walkthrough's approach point lies from an opening (m).
-APPROACH_DISTANCE = 0.8
+APPROACH_DISTANCE = 0.9
+#: The walkthrough keeps the camera this far from a room's walls (inner faces), except
+#: when it passes a door and in corridors (m).
+WALL_CLEARANCE = 0.8
+
+
+def approach(plan: FloorPlan, room: Room, conn) -> np.ndarray:
+    """Walkthrough point inside ``room`` in front of opening ``conn``, ``(2,)``: at
+    ``APPROACH_DISTANCE`` from the wall line, moved along the wall (if needed) to
+    keep ``WALL_CLEARANCE`` from the side walls (rooms too narrow: their centre line)."""
+    p = conn.center - conn.normal_from(room.id) * APPROACH_DISTANCE
+    if room.is_corridor:
+        return p
+    h = plan.wall_thickness / 2
+    lo = np.array([room.x0, room.y0]) + h + WALL_CLEARANCE
+    hi = np.array([room.x1, room.y1]) - h - WALL_CLEARANCE
+    return np.where(lo <= hi, np.clip(p, lo, hi), (np.array([room.x0, room.y0]) + [room.x1, room.y1]) / 2)
 
 
 @dataclass(frozen=True)
@@ -84,6 +104,10 @@ class WorldConfig:
     seed: int = 0
     plan: FloorPlanConfig = field(default_factory=FloorPlanConfig)
     furniture: bool = True
+    decor: bool = True
+    """Pictures, posters, windows, rugs and clutter (books, cups, boxes, small plants)."""
+    texture_size: int = TEXTURE_SIZE
+    """Texels per side of every texture (a power of two; 256 for quick tests)."""
 
 
 @dataclass
@@ -97,12 +121,24 @@ class World:
     face_class: np.ndarray  # (F,) uint8
     face_room: np.ndarray  # (F,) int16, -1 for door frames
     face_exposed: np.ndarray  # (F,) bool
-    face_color_a: np.ndarray  # (F, 3) float32
-    face_color_b: np.ndarray  # (F, 3) float32
-    face_pattern: np.ndarray  # (F,) int8
-    face_period: np.ndarray  # (F,) float32
+    face_texture: np.ndarray  # (F,) int32 index into ``atlas``
+    face_uv: np.ndarray  # (F, 2, 4) float32 texture mapping (level-0 texels)
+    face_tint: np.ndarray  # (F, 3) float32 colour multiplier
+    face_density: np.ndarray  # (F,) float32 texels per metre
+    atlas: TextureAtlas
+    lights: Tuple[RoomLight, ...]  # one per room
     instances: Dict[int, InstanceInfo]
     hubs: np.ndarray  # (R, 2) walkthrough hub of each room
+
+    def albedo(self, points: np.ndarray, faces: np.ndarray, footprint: Optional[np.ndarray] = None) -> np.ndarray:
+        """Texture colour ``(N, 3)`` float32 in ``[0, 1]`` (unlit) of points on ``faces``."""
+        p = np.asarray(points, np.float32)
+        M = self.face_uv[faces]
+        u = M[:, 0, 0] * p[:, 0] + M[:, 0, 1] * p[:, 1] + M[:, 0, 2] * p[:, 2] + M[:, 0, 3]
+        v = M[:, 1, 0] * p[:, 0] + M[:, 1, 1] * p[:, 1] + M[:, 1, 2] * p[:, 2] + M[:, 1, 3]
+        fp = None if footprint is None else footprint * self.face_density[faces]
+        tex = self.atlas.sample(self.face_texture[faces], u, v, fp)
+        return tex.astype(np.float32) * np.float32(1 / 255) * self.face_tint[faces]
 
     @property
     def class_names(self) -> Tuple[str, ...]:
@@ -113,9 +149,8 @@ class World:
         return [i for i in self.instances.values() if i.is_object]
 
     def approach_point(self, conn_id: int, room_id: int) -> np.ndarray:
-        """Point ``APPROACH_DISTANCE`` inside ``room_id`` in front of the opening, ``(2,)``."""
-        c = self.plan.connections[conn_id]
-        return c.center - c.normal_from(room_id) * APPROACH_DISTANCE
+        """The walkthrough's point inside ``room_id`` in front of the opening (:func:`approach`)."""
+        return approach(self.plan, self.plan.rooms[room_id], self.plan.connections[conn_id])
 
     def sample_point_cloud(
         self, count: int, seed: int = 0
@@ -130,8 +165,7 @@ class World:
         pts, idx = trimesh.sample.sample_surface(sub, count, seed=seed)
         src = faces[idx]
         pts = np.asarray(pts, dtype=np.float64)
-        m = pattern_value(pts.astype(np.float32), self.face_pattern[src], self.face_period[src])[:, None]
-        rgb = self.face_color_a[src] * (1 - m) + self.face_color_b[src] * m
+        rgb = self.albedo(pts, src, np.full(len(src), 0.01))
         rgba = np.concatenate([np.rint(np.clip(rgb, 0, 1) * 255), np.full((len(src), 1), 255)], axis=1)
         return pts, self.face_instance[src], self.face_class[src], rgba.astype(np.uint8)
 
@@ -191,7 +225,7 @@ def _rects_overlap(c1: np.ndarray, size1: Tuple[float, float], yaw1: float,
 def _approaches(plan: FloorPlan, room: Room) -> List[Tuple[np.ndarray, np.ndarray]]:
     """(opening centre, approach point) of every opening of ``room``."""
     return [
-        (c.center, c.center - c.normal_from(room.id) * APPROACH_DISTANCE)
+        (c.center, approach(plan, room, c))
         for _, c in plan.neighbours(room.id)
     ]
 
@@ -202,10 +236,13 @@ def _find_hub(plan: FloorPlan, room: Room, boxes: List[Tuple[np.ndarray, np.ndar
     if room.is_corridor:
         return room.center
     h = plan.wall_thickness / 2
-    xs = np.arange(room.x0 + h + HUB_CLEARANCE, room.x1 - h - HUB_CLEARANCE + 1e-9, 0.1)
-    ys = np.arange(room.y0 + h + HUB_CLEARANCE, room.y1 - h - HUB_CLEARANCE + 1e-9, 0.1)
-    if len(xs) == 0 or len(ys) == 0:
-        return room.center
+    m = h + max(HUB_CLEARANCE, WALL_CLEARANCE)
+    xs = np.arange(room.x0 + m, room.x1 - m + 1e-9, 0.1)
+    ys = np.arange(room.y0 + m, room.y1 - m + 1e-9, 0.1)
+    if len(xs) == 0:
+        xs = np.array([room.center[0]])
+    if len(ys) == 0:
+        ys = np.array([room.center[1]])
     cand = np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2)
     cand = cand[np.argsort(np.linalg.norm(cand - room.center, axis=1), kind="stable")]
     for p in cand:
@@ -281,8 +318,20 @@ def _place_furniture(rng: np.random.Generator, plan: FloorPlan, room: Room):
         out.pop()
 
 
+def _add_box_furniture() -> None:
+    """Cardboard boxes on the floor of rooms that collect them."""
+    for kind, n in (("storage", 3), ("study", 1), ("bedroom", 1), ("office", 1), ("living_room", 1)):
+        FURNISHING[kind] = FURNISHING[kind] + [("box", (0.3, 0.5), (0.3, 0.45), 0.35, "wall")] * n
+
+
+_add_box_furniture()
+
+
 def make_world(config: WorldConfig = WorldConfig()) -> World:
     """Build the world of ``config``; the same config gives the same world, bit for bit."""
+    size = int(config.texture_size)
+    if size < 32 or size & (size - 1):
+        raise field_error("WorldConfig.texture_size", None, f"{size} is not a power of two >= 32")
     plan = generate_floorplan(config.seed, config.plan)
     rng = np.random.default_rng([int(config.seed), 0x3D])
     parts: List[Part] = []
@@ -296,10 +345,17 @@ def make_world(config: WorldConfig = WorldConfig()) -> World:
         instances[iid] = InstanceInfo(iid, label, class_id(label), room, box)
         return iid
 
+    def add_object(label: str, room: int, lo: np.ndarray, hi: np.ndarray, R: np.ndarray, center: np.ndarray) -> None:
+        mid = R @ ((lo + hi) / 2) + center
+        box = OrientedBox(tuple(mid.tolist()), tuple((hi - lo).tolist()), tuple(map(tuple, R.tolist())))
+        new_instance(label, room, box)
+
     hubs = np.array([r.center for r in plan.rooms])
     eye = np.eye(3).tolist()
+    lights = []
     for room in plan.rooms:
         mats = room_materials(rng, room.kind)
+        lights.append(room_light(rng, room.center, plan.height, room.size))
         rb = room.box(plan.height)
         ids = {}
         for surf in ("floor", "wall", "ceiling"):
@@ -313,22 +369,78 @@ def make_world(config: WorldConfig = WorldConfig()) -> World:
         ext = (conn.width, t, conn.top) if conn.axis == 1 else (t, conn.width, conn.top)
         box = OrientedBox((float(c[0]), float(c[1]), conn.top / 2), ext, tuple(map(tuple, eye)))
         parts += door_frame_parts(conn, plan, new_instance("door_frame", -1, box))
+    shared_images = decor_images(rng, 3, [])
     if config.furniture:
         for room in plan.rooms:
             furniture, hubs[room.id] = _place_furniture(rng, plan, room)
-            for label, size, center, yaw in furniture:
-                mat = object_material(rng, label)
+            blockers = []
+            for label, fsize, center, yaw in furniture:
+                mats = object_materials(rng, label)
                 iid = next_id
-                part, lo, hi = furniture_parts(label, size, center, yaw, iid, room.id, mat, plan.height)
-                cy, sy = np.cos(yaw), np.sin(yaw)
-                R = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1.0]])
-                mid = R @ ((lo + hi) / 2) + np.array([center[0], center[1], 0.0])
-                box = OrientedBox(tuple(mid.tolist()), tuple((hi - lo).tolist()), tuple(map(tuple, R.tolist())))
-                new_instance(label, room.id, box)
-                parts.append(part)
+                fparts, lo, hi = furniture_parts(label, fsize, center, yaw, iid, room.id, mats, plan.height)
+                R = fparts[0].rotation
+                c3 = np.array([center[0], center[1], 0.0])
+                add_object(label, room.id, lo, hi, R, c3)
+                parts += fparts
+                corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+                wc = corners @ R.T + c3
+                blockers.append((wc.min(axis=0) - 0.02, wc.max(axis=0) + 0.02))
+                if not config.decor:
+                    continue
+                for clabel, csize, cxy, cyaw, base in clutter_spots(rng, label, fsize, center, yaw):
+                    cm = object_materials(rng, clabel)
+                    cparts, clo, chi = furniture_parts(clabel, csize, cxy, cyaw, next_id, room.id, cm, plan.height, base)
+                    add_object(clabel, room.id, clo, chi, cparts[0].rotation, np.array([cxy[0], cxy[1], 0.0]))
+                    parts += cparts
+            if not config.decor:
+                continue
+            _add_room_decor(rng, plan, room, blockers, shared_images, size, parts, new_instance, next_id_ref=lambda: next_id)
+    return _assemble(config, plan, parts, instances, hubs, tuple(lights), size)
 
+
+def _add_room_decor(rng, plan, room, blockers, shared_images, size, parts, new_instance, next_id_ref) -> None:
+    """Pictures and posters, a window, a rug."""
+    n_pics = int(rng.integers(2, 5)) + (2 if room.is_corridor else 0)
+    sizes = []
+    for _ in range(n_pics):
+        w = float(rng.uniform(0.35, 1.0))
+        sizes.append((w, w * float(rng.uniform(0.7, 1.3)), float(rng.uniform(1.35, 1.7))))
+    window = not room.is_corridor and rng.random() < 0.7
+    if window:
+        sizes.insert(0, (float(rng.uniform(0.9, 1.5)), 1.2, 1.5))
+    spots = wall_spots(rng, plan, room, sizes, blockers)
+    images = decor_images(rng, len(spots), shared_images)
+    frame_mats = [Material("wood/0", (0.5, 0.35, 0.25), 400.0), Material("painted/1", (0.95, 0.95, 0.95), 400.0),
+                  Material("metal/0", (0.3, 0.3, 0.3), 400.0)]
+    for k, spot in enumerate(spots):
+        is_window = window and abs(spot.height - 1.2) < 1e-12 and k == 0
+        label = "window" if is_window else "picture"
+        canvas = Material(f"window/{int(rng.integers(4))}" if is_window else images[k], (1.0, 1.0, 1.0), 0.0, "fit")
+        frame = Material("painted/0", (0.97, 0.97, 0.95), 400.0) if is_window else frame_mats[int(rng.integers(3))]
+        iid = next_id_ref()
+        d = wall_decor_parts(spot, label, canvas, frame, iid, room.id, plan.height, size)
+        _decor_instance(new_instance, d, room.id)
+        parts += d.parts
+    if room.kind in ("living_room", "bedroom", "study", "dining_room", "lounge", "office") and rng.random() < 0.8:
+        mat = Material(f"rug/{int(rng.integers(5))}", (1.0, 1.0, 1.0), 0.0, "fit")
+        d = rug_part(rng, plan, room, mat, next_id_ref(), size)
+        _decor_instance(new_instance, d, room.id)
+        parts += d.parts
+
+
+def _decor_instance(new_instance, d, room: int) -> None:
+    c = (d.lo + d.hi) / 2
+    new_instance(d.label, room, OrientedBox(tuple(c.tolist()), tuple((d.hi - d.lo).tolist()),
+                                            tuple(map(tuple, np.eye(3).tolist()))))
+
+
+def _assemble(config, plan, parts, instances, hubs, lights, size) -> World:
+    names = sorted({p.material.texture for p in parts})
+    atlas = TextureAtlas(names, size)
+    scale = size / TEXTURE_SIZE
+    rng = np.random.default_rng([int(config.seed), 0x7E])
     verts, faces, off = [], [], 0
-    per_face: Dict[str, List[np.ndarray]] = {k: [] for k in ("inst", "cls", "room", "exp", "ca", "cb", "pat", "per")}
+    per_face: Dict[str, List[np.ndarray]] = {k: [] for k in ("inst", "cls", "room", "exp", "tex", "uv", "tint")}
     for p in parts:
         n = len(p.faces)
         verts.append(p.vertices)
@@ -339,10 +451,13 @@ def make_world(config: WorldConfig = WorldConfig()) -> World:
         per_face["cls"].append(np.full(n, p.class_id, np.uint8))
         per_face["room"].append(np.full(n, p.room, np.int16))
         per_face["exp"].append(np.asarray(p.exposed, bool))
-        per_face["ca"].append(np.tile(np.asarray(m.color_a, np.float32), (n, 1)))
-        per_face["cb"].append(np.tile(np.asarray(m.color_b, np.float32), (n, 1)))
-        per_face["pat"].append(np.full(n, m.pattern, np.int8))
-        per_face["per"].append(np.full(n, m.period, np.float32))
+        per_face["tex"].append(np.full(n, atlas.index(m.texture), np.int32))
+        if p.uv is not None:
+            uv = p.uv
+        else:
+            uv = face_uv(p.vertices, p.faces, m.density * scale, p.rotation, rng.uniform(0, size, 2))
+        per_face["uv"].append(uv.astype(np.float32))
+        per_face["tint"].append(np.tile(np.asarray(m.tint, np.float32), (n, 1)))
     mesh = trimesh.Trimesh(np.concatenate(verts), np.concatenate(faces), process=False)
     cat = {k: np.concatenate(v) for k, v in per_face.items()}
     return World(
@@ -353,10 +468,12 @@ def make_world(config: WorldConfig = WorldConfig()) -> World:
         face_class=cat["cls"],
         face_room=cat["room"],
         face_exposed=cat["exp"],
-        face_color_a=cat["ca"],
-        face_color_b=cat["cb"],
-        face_pattern=cat["pat"],
-        face_period=cat["per"],
+        face_texture=cat["tex"],
+        face_uv=cat["uv"],
+        face_tint=cat["tint"],
+        face_density=np.linalg.norm(cat["uv"][:, 0, :3], axis=1).astype(np.float32),
+        atlas=atlas,
+        lights=lights,
         instances=instances,
         hubs=hubs,
     )
