@@ -59,20 +59,31 @@ Cues (``encode_images`` / ``encode_text``): ``D = feature_dim`` (128). Every pro
 maps to a *concept* (``"doorway"``, ``"a door"``, ``"doorways"`` -> door;
 ``"hallway"``, ``"corridor"`` -> corridor; object class names and plurals -> the
 class; any other text -> itself), and each concept to a fixed random unit vector
-(hash of the concept and the seed). An image's feature is
-``room_weight * v(room) + view_weight * v(room, 45-deg heading sector) +
-cue_weight * v(door) [door in view] + cue_weight * v(corridor) [corridor in view]
-+ feature_noise * N(0, I / D)``, normalised. A cue in view is dropped with
-``cue_miss_prob`` (0.05); one not in view is added with ``cue_false_positive_prob``
-(0.03). With the defaults a door prompt scores ~0.55 on frames with a door in view
-and ~0 +- 0.09 otherwise; frames of one room and heading are similar (loop closure).
+(hash of the concept and the seed). An image's feature is computed from its
+pixels: ``image_weight * unit(P s(image)) + cue_weight * v(door) [door detected] +
+cue_weight * v(corridor) [corridor detected] + feature_noise * N(0, I / D)``,
+normalised, where ``s`` is :func:`image_statistics` (colour and gradient
+statistics of a thumbnail) and ``P`` a fixed random projection. The door /
+corridor detector fires when the frame's instance render shows at least the
+sequence's threshold of door (frame or another room through a door) / corridor
+pixels; a cue in view is missed with ``cue_miss_prob`` (0.05), one not in view is
+a false alarm with ``cue_false_positive_prob`` (0.03). Nothing here reads the room
+id, the heading or the pose: frames look alike when their pixels do, so similar
+rooms alias (loop-closure candidates can be wrong and must be verified).
+
+What the simulated front end takes from ground truth: depth, poses and instance
+masks to simulate reconstruction, pair poses and segmentation with noise, and the
+rendered door / corridor pixel fractions for the cue detector; cue features,
+loop-closure candidates and merge verification never see room ids, headings or
+poses.
 
 Objects (``segment``): masks are the ground-truth instance masks of the object
 instances (not walls, floors, ceilings, door frames) with at least
 ``seg_min_pixels`` pixels; each object is missed in a frame with ``seg_miss_prob``
 (0.1) and gets a wrong label (another object class) with ``seg_label_noise`` (0.1,
 fixed per object); features are ``v(label) + seg_feature_noise * N(0, I / D)``
-normalised; track ids are the ground-truth instance ids (an ideal tracker).
+normalised; track ids are the tracker's own numbering (first seen, first numbered),
+not the ground-truth instance ids.
 """
 
 from __future__ import annotations
@@ -83,6 +94,7 @@ import re
 from dataclasses import dataclass
 from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 
+import cv2
 import numpy as np
 from jax import numpy as jnp
 from scipy.spatial.transform import Rotation
@@ -135,8 +147,8 @@ class SimulatedNoise:
     pair_max_angle: float = 120.0
     # cue encoder
     feature_dim: int = 128
-    room_weight: float = 0.6
-    view_weight: float = 0.4
+    image_weight: float = 1.0
+    """Weight of the (unit-norm) projected image statistics."""
     cue_weight: float = 0.7
     feature_noise: float = 0.25
     cue_miss_prob: float = 0.05
@@ -452,13 +464,53 @@ def concept_vector(concept: str, dim: int, seed: int) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
+def image_statistics(image: np.ndarray) -> np.ndarray:
+    """Colour and gradient statistics of one RGB image, ``(144,)``, roughly centred:
+    mean colour of a 4 x 3 grid (36), magnitude-weighted gradient-orientation
+    histograms (8 bins) of the same grid (96) and a saturation-weighted hue
+    histogram (12). Computed on a 32 x 24 thumbnail, so any resolution works."""
+    img = np.asarray(image)
+    img = img.astype(np.float32) / 255.0 if img.dtype == np.uint8 else img.astype(np.float32)
+    th = cv2.resize(img, (32, 24), interpolation=cv2.INTER_AREA)
+    cells = th.reshape(3, 8, 4, 8, 3)
+    colour = (cells.mean(axis=(1, 3)).reshape(-1) - 0.45) * 2.0
+    gray = th @ np.array([0.299, 0.587, 0.114], np.float32)
+    gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)
+    mag = np.sqrt(gx**2 + gy**2)
+    ori = ((np.arctan2(gy, gx) % np.pi) / np.pi * 8).astype(int) % 8
+    hist = np.zeros((3, 4, 8), np.float32)
+    np.add.at(hist, ((np.arange(24) // 8)[:, None].repeat(32, 1), (np.arange(32) // 8)[None, :].repeat(24, 0), ori), mag)
+    hist = hist / (hist.sum(axis=2, keepdims=True) + 1e-6) - 1.0 / 8
+    hsv = cv2.cvtColor(np.clip(th, 0, 1), cv2.COLOR_RGB2HSV)
+    hue = np.zeros(12, np.float32)
+    np.add.at(hue, (hsv[..., 0].reshape(-1) / 30.0).astype(int) % 12, hsv[..., 1].reshape(-1))
+    hue = hue / (hue.sum() + 1e-6) - 1.0 / 12
+    return np.concatenate([colour, 3.0 * hist.reshape(-1), 3.0 * hue])
+
+
 class SimulatedCueEncoder(_SimulatedModel):
-    """Simulated image/text embedding (``CueEncoder`` protocol)."""
+    """Simulated image/text embedding (``CueEncoder`` protocol).
+
+    Image features come from the pixels: a fixed random projection (seeded by
+    ``SimulatedNoise.seed``) of :func:`image_statistics`, plus the door / corridor
+    concept vectors when the simulated detector fires, plus noise. The detector
+    reads only what the frame's instance render shows (the door and corridor pixel
+    fractions), with calibrated misses and false alarms; never the room id, the
+    heading or the pose."""
 
     name = "simulated-cue-encoder"
 
     def _v(self, concept: str) -> np.ndarray:
         return concept_vector(concept, self.noise.feature_dim, self.noise.seed)
+
+    def _projection(self) -> np.ndarray:
+        P = getattr(self, "_P", None)
+        if P is None:
+            rng = _rng(self.noise.seed, "projection", ())
+            P = rng.normal(size=(self.noise.feature_dim, 144)) / np.sqrt(144)
+            self._P = P
+        return P
 
     def encode_text(self, prompts: Sequence[str]) -> Any:
         if isinstance(prompts, str) or len(prompts) == 0:
@@ -468,23 +520,26 @@ class SimulatedCueEncoder(_SimulatedModel):
     def encode_images(self, images: Any) -> Any:
         imgs = _images_np(images, "images")
         ids = [self._index.lookup(im, f"images[{k}]") for k, im in enumerate(imgs)]
-        return jnp.asarray(self.encode_frames(ids))
+        return jnp.asarray(self.encode_frames(ids, imgs))
 
-    def encode_frames(self, frame_ids: Sequence[int]) -> np.ndarray:
-        """Features ``(F, D)`` of frames given by id."""
+    def encode_frames(self, frame_ids: Sequence[int], images: Optional[np.ndarray] = None) -> np.ndarray:
+        """Features ``(F, D)`` of frames given by id (their images: ``images`` or the source's)."""
         nz = self.noise
         D = nz.feature_dim
+        P = self._projection()
+        th = self.source.thresholds if hasattr(self.source, "thresholds") else None
+        door_t = th.door if th is not None else 0.05
+        corr_t = th.corridor if th is not None else 0.3
         out = np.zeros((len(frame_ids), D))
-        poses = np.asarray(self.source.poses_c2w)
         for k, i in enumerate(frame_ids):
             rng = _rng(nz.seed, "cue", (i,))
-            info = self.source.frame_info(int(i))
-            fwd = poses[int(i)][:3, 2]
-            sector = int(np.floor((np.degrees(np.arctan2(fwd[1], fwd[0])) % 360.0) / 45.0))
-            f = nz.room_weight * self._v(f"room:{info.room_id}")
-            f = f + nz.view_weight * self._v(f"view:{info.room_id}:{sector}")
-            for cue, present in (("door", info.door_in_view), ("corridor", info.corridor_in_view)):
+            img = images[k] if images is not None else self.source.rgb(int(i))
+            g = P @ image_statistics(img)
+            f = nz.image_weight * g / max(float(np.linalg.norm(g)), 1e-12)
+            info = self.source.frame_info(int(i))  # only the rendered door / corridor fractions are read
+            for cue, frac, thr in (("door", info.door_fraction, door_t), ("corridor", info.corridor_fraction, corr_t)):
                 u = rng.random()
+                present = frac >= thr
                 on = (u >= nz.cue_miss_prob) if present else (u < nz.cue_false_positive_prob)
                 if on:
                     f = f + nz.cue_weight * self._v(cue)
@@ -502,6 +557,18 @@ class SimulatedSegmenter(_SimulatedModel):
     """Simulated open-vocabulary detection + tracking (``ObjectSegmenter`` protocol)."""
 
     name = "simulated-segmenter"
+
+    def track_id(self, instance_id: int) -> int:
+        """The tracker's id of an object: its own numbering (first seen, first
+        numbered, from 1), not the ground-truth instance id."""
+        table = self.__dict__.setdefault("_tracks", {})
+        if int(instance_id) not in table:
+            table[int(instance_id)] = len(table) + 1
+        return table[int(instance_id)]
+
+    def instance_of(self, track_id: int) -> int:
+        """Ground-truth instance of a track id (for tests and evaluation only)."""
+        return {v: k for k, v in self.__dict__.get("_tracks", {}).items()}[int(track_id)]
 
     def label_of(self, instance_id: int) -> str:
         """The (possibly wrong, fixed per object) label this segmenter gives an object."""
@@ -549,7 +616,7 @@ class SimulatedSegmenter(_SimulatedModel):
             frame_ids=jnp.asarray(ids, dtype=jnp.int32),
             masks=jnp.asarray(masks),
             features=jnp.asarray(feats),
-            track_ids=jnp.asarray(np.array([r[0] for r in rows], np.int32)),
+            track_ids=jnp.asarray(np.array([self.track_id(r[0]) for r in rows], np.int32)),
             first_frame=jnp.asarray(np.array([r[1] for r in rows], np.int32)),
             scores=jnp.asarray(scores),
             labels=labels,

@@ -84,7 +84,9 @@ def test_zero_noise_reproduces_ground_truth(seq):
     m = fe.segmenter.segment(imgs, ids)
     gt = np.stack([seq.instance(i) for i in ids])
     masks = np.asarray(m.masks)
-    track = np.concatenate([[0], np.asarray(m.track_ids)])
+    # Track ids are the tracker's numbering, not the instance ids; each maps to one instance.
+    assert [int(t) for t in m.track_ids] != [fe.segmenter.instance_of(int(t)) for t in m.track_ids]
+    track = np.concatenate([[0], [fe.segmenter.instance_of(int(t)) for t in m.track_ids]])
     objects = {k for k, v in seq.instances.items() if v.is_object}
     mapped = track[masks]
     obj_px = np.isin(gt, list(objects))
@@ -96,7 +98,7 @@ def test_zero_noise_reproduces_ground_truth(seq):
             px = gt[f] == inst
             expect = px.sum() >= noise.seg_min_pixels  # only tiny objects are dropped
             assert (masks[f][px] > 0).all() == expect and (masks[f][px] > 0).any() == expect
-    assert all(seq.instances[int(t)].label == lab for t, lab in zip(m.track_ids, m.labels))
+    assert all(seq.instances[fe.segmenter.instance_of(int(t))].label == lab for t, lab in zip(m.track_ids, m.labels))
 
 
 def test_reconstruction_noise_matches_configured_levels(seq):
@@ -230,7 +232,7 @@ def test_segmenter_misses_and_label_noise(seq):
     seen = detected = 0
     for f in range(len(ids)):
         present = set(np.unique(gt[f]).tolist()) & set(objects)
-        found = {int(m.track_ids[k - 1]) for k in np.unique(masks[f]) if k > 0}
+        found = {seg.instance_of(int(m.track_ids[k - 1])) for k in np.unique(masks[f]) if k > 0}
         assert found <= present
         seen += len(present)
         detected += len(found)
@@ -239,5 +241,5 @@ def test_segmenter_misses_and_label_noise(seq):
     assert len(objects) >= 15
     # Wrong labels are drawn per object: fraction near 0.3 (few objects: loose bound).
     assert 0.05 < np.mean(wrong) < 0.6
-    labels = dict(zip(np.asarray(m.track_ids).tolist(), m.labels))
+    labels = dict(zip([seg.instance_of(int(t)) for t in m.track_ids], m.labels))
     assert all(labels[k] == seg.label_of(k) for k in labels)

@@ -15,7 +15,8 @@ Per pixel (all numpy, float32 where it is hot):
    blurred (penumbrae).
 4. *Camera* (:class:`CameraEffects`): auto exposure (the frame's mean brought to a
    target, gain clipped, so exposure changes from frame to frame with the content),
-   vignetting ``1 - v r^2`` (``r = 1`` in the corners), shot noise
+   vignetting ``1 - v r^2`` (``r = 1`` in the corners), a lens blur (Gaussian,
+   0.6 px), shot noise
    ``shot * sqrt(level)`` and read noise (8-bit levels, Gaussian, seeded by the
    pose so a pose always gives the same image), gamma 2, rounding to uint8.
 """
@@ -45,9 +46,11 @@ class CameraEffects:
     """Mean linear intensity auto exposure aims for (0: fixed gain 1)."""
     max_gain: float = 4.0
     vignetting: float = 0.3
-    read_noise: float = 1.2
-    shot_noise: float = 0.18
+    read_noise: float = 0.8
+    shot_noise: float = 0.12
     noise: bool = True
+    blur: float = 0.6
+    """Lens point spread, Gaussian sigma in pixels (0: none)."""
 
 
 _LIGHT_RADIUS = 0.25
@@ -144,6 +147,9 @@ def shade(renderer: "Renderer", camera: PinholeCamera, pose: np.ndarray, pts: np
         gain = np.float32(np.clip(fx_.exposure_target / max(m, 1e-6), 1.0 / fx_.max_gain, fx_.max_gain))
     lin *= (gain * (1 - np.float32(fx_.vignetting) * r2))[:, None]
     out = np.sqrt(np.clip(lin, 0, 1)) * np.float32(255)
+    if fx_.blur > 0:  # the lens: a small Gaussian point spread (also anti-aliasing)
+        img = cv2.GaussianBlur(out.reshape(camera.height, camera.width, 3), (0, 0), fx_.blur)
+        out = img.reshape(-1, 3)
     if fx_.noise:
         seed = int.from_bytes(hashlib.blake2b(np.ascontiguousarray(pose).tobytes(), digest_size=8).digest(), "little")
         z = np.random.default_rng(seed).standard_normal(out.shape, dtype=np.float32)

@@ -91,6 +91,24 @@ def _shade(base: Sequence[float], *terms: np.ndarray) -> np.ndarray:
     return np.clip(_rgb(base) * out[..., None], 0, 1)
 
 
+def _blobs(rng: np.random.Generator, img: np.ndarray, per_texel: float = 1 / 45) -> np.ndarray:
+    """Multi-scale detail: soft-edged flecks (ellipses of random size 1-8 texels,
+    aspect and angle), 35 % darker to 35 % lighter, over the whole texture: what
+    feature detectors hold on to, irregular so that neighbourhoods are distinct."""
+    S = img.shape[0]
+    count = int(S * S * per_texel)
+    layer = np.zeros((S, S), np.float32)
+    ys, xs = rng.integers(0, S, count), rng.integers(0, S, count)
+    rad = rng.choice([1, 1, 2, 2, 3, 4, 6, 8], count) * max(S // 512, 1)
+    val = rng.uniform(-0.35, 0.35, count)
+    minor = np.maximum((rad * rng.uniform(0.3, 1.0, count)).astype(int), 1)
+    ang = rng.uniform(0, 180, count)
+    for y, x, r, q, t, a in zip(ys.tolist(), xs.tolist(), rad.tolist(), minor.tolist(), ang.tolist(), val.tolist()):
+        cv2.ellipse(layer, (x, y), (r, q), t, 0, 360, a, -1)
+    layer = cv2.GaussianBlur(layer, (0, 0), 0.7)
+    return np.clip(img * (1 + layer)[..., None], 0, 1)
+
+
 def _speckles(rng: np.random.Generator, img: np.ndarray, count: int, dark: float = 0.5) -> np.ndarray:
     S = img.shape[0]
     ys, xs = rng.integers(0, S, count), rng.integers(0, S, count)
@@ -106,7 +124,7 @@ def _speckles(rng: np.random.Generator, img: np.ndarray, count: int, dark: float
 
 
 def _plaster(rng, S, base=(0.86, 0.84, 0.8), contrast=0.17):
-    n1 = spectral_noise(rng, S, 2.4) * contrast * 0.6
+    n1 = spectral_noise(rng, S, 1.8) * contrast * 0.6
     n2 = spectral_noise(rng, S, 0.9, lo=S / 16) * contrast * 0.5
     stains = np.clip(spectral_noise(rng, S, 3.0) - 1.4, 0, None) * -0.12
     img = _shade(base, n1, n2, stains)
@@ -352,7 +370,10 @@ def texture_image(name: str, size: int = TEXTURE_SIZE) -> np.ndarray:
         fn, kw = CATALOGUE[name]
         k = int(name.rsplit("/", 1)[1])
         seed = int.from_bytes(name.split("/")[0].encode()[:6].ljust(6, b"\0"), "little")
-        img = fn(np.random.default_rng([seed, k, size]), size, **kw)
+        rng = np.random.default_rng([seed, k, size])
+        img = fn(rng, size, **kw)
+        if not name.startswith(("poster/", "window/", "spines/")):
+            img = _blobs(rng, img)
     return np.ascontiguousarray(np.rint(np.clip(img, 0, 1) * 255).astype(np.uint8))
 
 
