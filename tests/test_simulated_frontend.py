@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -243,3 +245,50 @@ def test_segmenter_misses_and_label_noise(seq):
     assert 0.05 < np.mean(wrong) < 0.6
     labels = dict(zip([seg.instance_of(int(t)) for t in m.track_ids], m.labels))
     assert all(labels[k] == seg.label_of(k) for k in labels)
+
+
+class _PermutedRooms:
+    """A sequence whose ground-truth room ids are permuted (frames, instances)."""
+
+    def __init__(self, seq, perm):
+        self._seq, self._perm = seq, perm
+        self.instances = {k: dataclasses.replace(v, room_id=perm.get(v.room_id, v.room_id))
+                          for k, v in seq.instances.items()}
+
+    def __getattr__(self, name):
+        return getattr(self._seq, name)
+
+    def frame_info(self, i):
+        fi = self._seq.frame_info(i)
+        return dataclasses.replace(fi, room_id=self._perm[fi.room_id])
+
+
+def test_permuting_ground_truth_room_ids_changes_no_cue_or_loop_closure_decision():
+    from lexisg_jax.mapper.batch import map_sequence
+    from lexisg_jax.mapper.config import MapperConfig
+    from lexisg_jax.synthetic.floorplan import FloorPlanConfig
+    from lexisg_jax.synthetic.sequence import CueThresholds
+
+    world = make_world(WorldConfig(seed=0, plan=FloorPlanConfig(n_rooms=3), texture_size=128))
+    walk = plan_walkthrough(world, WalkthroughConfig(seed=0, revisits=1, fps=3.0))
+    seq = SyntheticSequence(world, walk, PinholeCamera.from_fov(64, 48, 90.0),
+                            thresholds=CueThresholds(door=0.25), cache_size=walk.num_frames + 1)
+    rooms = sorted({int(r) for r in walk.room_ids})
+    perm = dict(zip(rooms, rooms[1:] + rooms[:1]))
+    perm[-1] = -1
+    perm_seq = _PermutedRooms(seq, perm)
+    assert perm_seq.frame_info(0).room_id != seq.frame_info(0).room_id
+    images = np.stack([seq.rgb(i) for i in range(walk.num_frames)])
+    config = MapperConfig(persistence=4, min_room_length=12, exit_persistence=3, lift_objects=False)
+    out = []
+    for src in (seq, perm_seq):
+        fe = make_simulated_frontend(src, SimulatedNoise(seed=0))
+        feats = np.asarray(fe.cue_encoder.encode_images(images))
+        result = map_sequence(images, fe.reconstructor, fe.cue_encoder, None, config=config,
+                              timestamps=walk.timestamps)
+        out.append((feats, result.frame_rooms(), [r.merged_from for r in result.rooms],
+                    [(e.a, e.b, e.kind) for e in result.edges]))
+    (f0, rooms0, merges0, edges0), (f1, rooms1, merges1, edges1) = out
+    assert np.array_equal(f0, f1)  # every cue feature, bit for bit
+    assert np.array_equal(rooms0, rooms1)  # room cuts
+    assert merges0 == merges1 and edges0 == edges1  # loop-closure candidates and merges
