@@ -135,6 +135,12 @@ class SimulatedNoise:
     depth_outlier_prob: float = 0.01
     depth_outlier_log_std: float = 0.5
     failure_prob: float = 0.02
+    visit_gap: float = 10.0
+    """A gap in a batch's frame ids over this many times its median gap starts a new visit."""
+    min_covisibility: float = 0.1
+    visit_rotation_std: float = 1.0
+    """Degrees (per axis): extra error of a visit registered on shared content."""
+    visit_translation_std: float = 0.03
     point_stride: int = 4
     """Room points are taken from every ``point_stride``-th pixel in each direction."""
     # pair model
@@ -178,7 +184,8 @@ class SimulatedNoise:
         base = dict(
             scale_log_std=0.0, rotation_drift=0.0, translation_drift=0.0, depth_log_std=0.0,
             depth_outlier_prob=0.0, failure_prob=0.0, pair_scale_log_std=0.0, pair_rotation_std=0.0,
-            pair_translation_std=0.0, pair_failure_prob=0.0, pair_max_angle=180.0, feature_noise=0.0,
+            pair_translation_std=0.0, pair_failure_prob=0.0, visit_rotation_std=0.0, visit_translation_std=0.0,
+            min_covisibility=0.0, pair_max_angle=180.0, feature_noise=0.0,
             cue_miss_prob=0.0, cue_false_positive_prob=0.0, seg_miss_prob=0.0, seg_label_noise=0.0,
             seg_feature_noise=0.0,
         )
@@ -328,6 +335,7 @@ class SimulatedReconstructor(_SimulatedModel):
             noisy[:, :3, :3] = Rotation.from_rotvec(rot_err).as_matrix() @ rel[:, :3, :3]
         noisy[:, :3, 3] = (rel[:, :3, 3] + trans_err) * scale
         noisy[0] = np.eye(4)
+        noisy = self._register_visits(ids, rel, noisy, rng)
 
         depth_gt = np.stack([np.asarray(self.source.depth(int(i)), dtype=np.float64) for i in ids])
         valid = depth_gt > 0
@@ -383,6 +391,73 @@ class SimulatedReconstructor(_SimulatedModel):
         )
         record = SimulationRecord(ids, scale, failed, rot_err, trans_err, dist, log_err, outliers)
         return recon, record
+
+    def _register_visits(self, ids: np.ndarray, rel: np.ndarray, noisy: np.ndarray,
+                         rng: np.random.Generator) -> np.ndarray:
+        """A batch of several visits (runs of frame ids split at gaps over
+        ``visit_gap`` times the median gap) is registered visit by visit from its own
+        content: a visit whose surfaces the earlier visits saw (co-visibility, from the
+        depth maps, at least ``min_covisibility``) gets a small extra error; one that
+        shares too little is placed with a gross error (a yaw of 20-180 deg and a metre
+        scale offset), as a model fusing unrelated views would."""
+        nz = self.noise
+        gaps = np.diff(ids)
+        if len(ids) < 3 or nz.visit_gap <= 0:
+            return noisy
+        cut = np.flatnonzero(gaps > nz.visit_gap * max(float(np.median(gaps)), 1.0)) + 1
+        if not len(cut):
+            return noisy
+        bounds = [0, *cut.tolist(), len(ids)]
+        out = noisy.copy()
+        for v in range(1, len(bounds) - 1):
+            sel = np.arange(bounds[v], bounds[v + 1])
+            covis = self.covisibility(ids[:bounds[v]], ids[sel])
+            if covis >= nz.min_covisibility:
+                ang = rng.normal(size=3) * np.radians(nz.visit_rotation_std)
+                off = rng.normal(size=3) * nz.visit_translation_std
+            else:
+                yaw = float(rng.uniform(np.radians(20), np.pi)) * (1 if rng.random() < 0.5 else -1)
+                ang = np.array([0.0, -yaw, 0.0])  # about the anchor camera's vertical (-y)
+                off = rng.normal(size=3) * 1.0
+            E = np.eye(4)
+            E[:3, :3] = Rotation.from_rotvec(ang).as_matrix()
+            c = out[sel[0], :3, 3]
+            E[:3, 3] = c - E[:3, :3] @ c + off
+            out[sel] = E @ out[sel]
+        return out
+
+    def covisibility(self, ids_a: Sequence[int], ids_b: Sequence[int], stride: int = 8) -> float:
+        """Share of the surface points seen by frames ``ids_b`` (depth maps, every
+        ``stride``-th pixel) that some frame of ``ids_a`` sees too: in view, depth
+        within 5 %, the same surface (instance id) at that pixel."""
+        cam = self.source.camera
+        poses = np.asarray(self.source.poses_c2w)
+        rays = cam.pixel_rays()[::stride, ::stride].reshape(-1, 3)
+        pts, inst = [], []
+        for i in ids_b:
+            d = np.asarray(self.source.depth(int(i)))[::stride, ::stride].reshape(-1)
+            k = d > 0
+            pts.append((rays[k] * d[k, None]) @ poses[int(i)][:3, :3].T + poses[int(i)][:3, 3])
+            inst.append(np.asarray(self.source.instance(int(i)))[::stride, ::stride].reshape(-1)[k])
+        if not pts:
+            return 0.0
+        P = np.concatenate(pts)
+        I = np.concatenate(inst)
+        seen = np.zeros(len(P), bool)
+        for j in ids_a:
+            T = poses[int(j)]
+            pc = (P - T[:3, 3]) @ T[:3, :3]
+            z = pc[:, 2]
+            ok = z > 1e-6
+            uv = np.full((len(P), 2), -1.0)
+            uv[ok] = cam.project(pc[ok])
+            u, v = np.rint(uv[:, 0]).astype(int), np.rint(uv[:, 1]).astype(int)
+            ok &= (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+            dj = np.asarray(self.source.depth(int(j)))
+            ij = np.asarray(self.source.instance(int(j)))
+            ok[ok] &= (np.abs(dj[v[ok], u[ok]] - z[ok]) <= 0.05 * z[ok]) & (ij[v[ok], u[ok]] == I[ok])
+            seen |= ok
+        return float(seen.mean()) if len(P) else 0.0
 
     def relative_pose(self, images_p: Any, images_q: Any) -> PairEstimate:
         ip = _images_np(images_p, "images_p")
@@ -464,11 +539,20 @@ def concept_vector(concept: str, dim: int, seed: int) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
+#: Length of :func:`image_statistics`.
+N_STATISTICS = 36 + 96 + 24 + 8 + 8
+
+
 def image_statistics(image: np.ndarray) -> np.ndarray:
-    """Colour and gradient statistics of one RGB image, ``(144,)``, roughly centred:
-    mean colour of a 4 x 3 grid (36), magnitude-weighted gradient-orientation
-    histograms (8 bins) of the same grid (96) and a saturation-weighted hue
-    histogram (12). Computed on a 32 x 24 thumbnail, so any resolution works."""
+    """Colour and gradient statistics of one RGB image, ``(172,)``, roughly centred.
+
+    Layout-bound: the mean colour of a 4 x 3 grid (36) and magnitude-weighted
+    gradient-orientation histograms (8 bins) of the same grid (96). Global (the
+    same from any viewpoint that sees the same surfaces): a hue histogram (12 bins)
+    weighted by saturation and one weighted by brightness (12), a brightness
+    histogram (8) and a gradient-orientation histogram (8). Computed on a 32 x 24
+    thumbnail, so any resolution works; the global part weighs three times the
+    layout part, so views of one place from different headings stay alike."""
     img = np.asarray(image)
     img = img.astype(np.float32) / 255.0 if img.dtype == np.uint8 else img.astype(np.float32)
     th = cv2.resize(img, (32, 24), interpolation=cv2.INTER_AREA)
@@ -481,12 +565,21 @@ def image_statistics(image: np.ndarray) -> np.ndarray:
     ori = ((np.arctan2(gy, gx) % np.pi) / np.pi * 8).astype(int) % 8
     hist = np.zeros((3, 4, 8), np.float32)
     np.add.at(hist, ((np.arange(24) // 8)[:, None].repeat(32, 1), (np.arange(32) // 8)[None, :].repeat(24, 0), ori), mag)
+    glob_ori = hist.sum(axis=(0, 1))
     hist = hist / (hist.sum(axis=2, keepdims=True) + 1e-6) - 1.0 / 8
+    glob_ori = glob_ori / (glob_ori.sum() + 1e-6) - 1.0 / 8
     hsv = cv2.cvtColor(np.clip(th, 0, 1), cv2.COLOR_RGB2HSV)
-    hue = np.zeros(12, np.float32)
-    np.add.at(hue, (hsv[..., 0].reshape(-1) / 30.0).astype(int) % 12, hsv[..., 1].reshape(-1))
-    hue = hue / (hue.sum() + 1e-6) - 1.0 / 12
-    return np.concatenate([colour, 3.0 * hist.reshape(-1), 3.0 * hue])
+    hbin = (hsv[..., 0].reshape(-1) / 30.0).astype(int) % 12
+    hue_s = np.bincount(hbin, weights=hsv[..., 1].reshape(-1), minlength=12).astype(np.float32)
+    hue_v = np.bincount(hbin, weights=hsv[..., 2].reshape(-1), minlength=12).astype(np.float32)
+    hue_s = hue_s / (hue_s.sum() + 1e-6) - 1.0 / 12
+    hue_v = hue_v / (hue_v.sum() + 1e-6) - 1.0 / 12
+    val = np.bincount(np.minimum((gray.reshape(-1) * 8).astype(int), 7), minlength=8).astype(np.float32)
+    val = val / val.sum() - 1.0 / 8
+    layout = np.concatenate([colour, 3.0 * hist.reshape(-1)])
+    glob = np.concatenate([hue_s, hue_v, val, glob_ori]) * 8.0
+    return np.concatenate([layout / max(float(np.linalg.norm(layout)), 1e-6),
+                           3.0 * glob / max(float(np.linalg.norm(glob)), 1e-6)])
 
 
 class SimulatedCueEncoder(_SimulatedModel):
@@ -508,7 +601,7 @@ class SimulatedCueEncoder(_SimulatedModel):
         P = getattr(self, "_P", None)
         if P is None:
             rng = _rng(self.noise.seed, "projection", ())
-            P = rng.normal(size=(self.noise.feature_dim, 144)) / np.sqrt(144)
+            P = rng.normal(size=(self.noise.feature_dim, N_STATISTICS)) / np.sqrt(N_STATISTICS)
             self._P = P
         return P
 

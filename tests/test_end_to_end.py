@@ -75,3 +75,52 @@ def test_default_noise_rooms_beat_sliding_window_and_loop_closure_helps(apartmen
     assert any(r.merged_from for r in rooms.rooms)
     assert s_rooms.ate_rmse < s_window.ate_rmse, (s_rooms.ate_rmse, s_window.ate_rmse)
     assert s_rooms.ate_rmse <= s_no_lc.ate_rmse, (s_rooms.ate_rmse, s_no_lc.ate_rmse)
+
+
+def _visit(walk, room, start=0, count=24):
+    """``count`` frame ids spread over the first run of frames in ``room`` from ``start``."""
+    ids = onp.flatnonzero(walk.room_ids == room)
+    ids = ids[ids >= start]
+    run = ids[: onp.argmax(onp.diff(ids) > 1) + 1] if (onp.diff(ids) > 1).any() else ids
+    return run[onp.linspace(0, len(run) - 1, count).round().astype(int)]
+
+
+def test_merge_of_rooms_that_do_not_overlap_is_proposed_and_rejected():
+    """Two rooms that never see each other are proposed for a merge (tau_s = -1: every
+    stored room looks alike); the mapper's geometric verification rejects it. A revisit
+    of one room, proposed the same way, is accepted (so the check can pass)."""
+    from lexisg_jax.mapper.state import RoomRecord
+    from lexisg_jax.mapper.streaming import StreamingMapper
+
+    world = make_world(WorldConfig(seed=3, plan=FloorPlanConfig(n_rooms=5), texture_size=128))
+    walk = plan_walkthrough(world, WalkthroughConfig(seed=3, revisits=2, fps=3.0))
+    seq = SyntheticSequence(world, walk, PinholeCamera.from_fov(64, 48, 90.0), cache_size=walk.num_frames + 1)
+    fe = make_simulated_frontend(seq, SimulatedNoise(seed=3))
+    config = dataclasses.replace(CONFIG, tau_s=-1.0, tau_r=1, loop_exclude_recent=0, lift_objects=False)
+    rooms = [r.id for r in world.plan.rooms if not r.is_corridor]
+    # the two rooms whose frames share the least
+    a, b = min(((x, y) for x in rooms for y in rooms if x < y),
+               key=lambda p: fe.reconstructor.covisibility(_visit(walk, p[0]), _visit(walk, p[1])))
+    va, vb = _visit(walk, a), _visit(walk, b)
+    assert fe.reconstructor.covisibility(va, vb) < 0.02
+
+    def run(first, second):
+        mapper = StreamingMapper(fe.reconstructor, fe.cue_encoder, None, config)
+        for k, ids in enumerate((first, second)):
+            imgs = onp.stack([seq.rgb(int(i)) for i in ids])
+            feats = onp.asarray(fe.cue_encoder.encode_images(imgs))
+            mapper._finalise_room(RoomRecord(id=k, frame_ids=onp.asarray(ids), segment=(int(ids[0]), int(ids[-1])),
+                                             features=feats, images=imgs))
+        return mapper
+
+    m = run(va, vb)
+    assert [(x, y) for x, y, _ in m.merge_rejections] == [(0, 1)], m.merge_rejections
+    assert "overlap" in m.merge_rejections[0][2]
+    assert not any(r.merged_from for r in m.rooms)
+    # Positive control: a later visit of room a is merged with the first.
+    later = onp.flatnonzero(walk.room_ids == a)
+    later = later[later > va[-1] + 1]
+    assert len(later), "the walk revisits room a"
+    m2 = run(va, _visit(walk, a, start=int(later[0])))
+    assert not m2.merge_rejections, m2.merge_rejections
+    assert any(r.merged_from == (0, 1) for r in m2.rooms)

@@ -105,7 +105,8 @@ def test_zero_noise_reproduces_ground_truth(seq):
 
 def test_reconstruction_noise_matches_configured_levels(seq):
     noise = SimulatedNoise(seed=3, scale_log_std=0.1, rotation_drift=2.0, translation_drift=0.05,
-                           depth_log_std=0.03, depth_outlier_prob=0.02, failure_prob=0.15)
+                           depth_log_std=0.03, depth_outlier_prob=0.02, failure_prob=0.15,
+                           visit_gap=0.0)  # one visit per batch (visits: the next test)
     rec = SimulatedReconstructor(seq, noise)
     rng = np.random.default_rng(0)
     scales, t_err, r_err, d_err, out_frac, fails = [], [], [], [], [], []
@@ -143,6 +144,33 @@ def test_reconstruction_noise_matches_configured_levels(seq):
     assert np.std(np.concatenate(r_err)) == pytest.approx(np.radians(2.0), rel=0.1)
     assert np.std(np.concatenate(d_err)) == pytest.approx(0.03, rel=0.05)
     assert np.mean(out_frac) == pytest.approx(0.02, rel=0.15)
+
+
+def test_two_visits_are_registered_by_their_shared_content(seq):
+    """A batch of two visits: registered with a small error when they see the same
+    surfaces, with a gross error (a yaw of 20 deg or more) when they do not."""
+    noise = SimulatedNoise.zero(seed=1, min_covisibility=0.1, visit_rotation_std=1.0)
+    rec = SimulatedReconstructor(seq, noise)
+    rooms = np.array([seq.frame_info(i).room_id for i in range(N)])
+    starts = [i for i in range(N - 8) if len(set(rooms[i : i + 8])) == 1]
+    pairs = [(a, b) for a in starts[::6] for b in starts[::6] if b > a + 40]
+    big = small = 0
+    for a, b in pairs[:40]:
+        ids = np.r_[a : a + 8, b : b + 8]
+        covis = rec.covisibility(ids[:8], ids[8:])
+        imgs, ids = _batch(seq, ids)
+        out = _mats(rec.reconstruct(imgs, ids).poses)
+        T = seq.poses_c2w[ids]
+        rel = np.linalg.inv(T[0]) @ T
+        err = Rotation.from_matrix(out[8:, :3, :3] @ np.transpose(rel[8:, :3, :3], (0, 2, 1))).magnitude()
+        assert np.ptp(err) < 1e-6  # one rigid error for the whole visit
+        if covis >= 0.1:
+            small += 1
+            assert np.degrees(err.max()) < 5.0
+        else:
+            big += 1
+            assert np.degrees(err.min()) >= 20.0 - 1e-6
+    assert big and small
 
 
 def test_confidence_tracks_depth_error(seq):

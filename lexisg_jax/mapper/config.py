@@ -44,6 +44,11 @@ class MapperConfig:
         ``loop_closure`` on/off, ``tau_s`` (cosine similarity of an image pair),
         ``tau_r`` (pairs above ``tau_s`` needed), ``loop_exclude_recent`` (the last
         rooms, which share a boundary with the new one, are never candidates).
+        Verification (:mod:`lexisg_jax.mapper.merge_check`): the merged
+        reconstruction must agree with each room (``merge_max_rotation`` degrees
+        between relative rotations, ``merge_max_scale_spread`` of the distance
+        ratios) and the new room's points must overlap the old room's frames
+        (``merge_min_overlap``).
     Objects (III.F)
         ``objects`` (an :class:`ObjectConfig`) and ``lift_objects`` on/off.
     Optimisation (III.G)
@@ -83,6 +88,9 @@ class MapperConfig:
     tau_s: float = 0.9
     tau_r: int = 10
     loop_exclude_recent: int = 1
+    merge_max_rotation: float = 10.0
+    merge_max_scale_spread: float = 0.15
+    merge_min_overlap: float = 0.25
     lift_objects: bool = True
     objects: ObjectConfig = ObjectConfig()
     optimize_every_room: bool = True
@@ -114,6 +122,8 @@ class MapperConfig:
             raise field_error("pair_frames", None, f"{self.pair_frames} must be >= 1")
         if not -1.0 <= self.tau_s <= 1.0:
             raise field_error("tau_s", None, f"{self.tau_s} not in [-1, 1]")
+        if not (self.merge_max_rotation > 0 and self.merge_max_scale_spread > 0 and 0 <= self.merge_min_overlap <= 1):
+            raise field_error("merge_max_rotation", None, "merge thresholds: rotation and spread > 0, overlap in [0, 1]")
         if int(self.tau_r) < 1:
             raise field_error("tau_r", None, f"{self.tau_r} must be >= 1")
         for name in ("gap_sigma", "room_voxel", "temperature"):

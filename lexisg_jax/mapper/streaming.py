@@ -26,9 +26,12 @@ jitted call does both). On a trigger the open segment is finalised:
 4. **Loop closure** (III.E, rooms mode): the room's image features are compared with
    every stored room's (cosine similarity); a candidate has more than ``tau_r`` pairs
    above ``tau_s``. The union of both image sets is reconstructed again; every edge
-   of either room is re-estimated against the merged room from its stored pairs; the
-   merge is accepted only if all are valid, and then both nodes are replaced by the
-   merged one and their edges by verified loop-closure edges.
+   must agree with both rooms and show the two visits overlapping
+   (:mod:`lexisg_jax.mapper.merge_check`), and every edge of either room is
+   re-estimated against the merged room from its stored pairs; the merge is
+   accepted only if all that holds, and then both nodes are replaced by the merged
+   one and their edges by verified loop-closure edges. Rejections are listed in
+   ``StreamingMapper.merge_rejections``.
 5. **Objects** (III.F) for the finalised room (:mod:`lexisg_jax.mapper.objects`).
 6. **Global optimisation** (III.G) of the room pose graph after each room and at the
    end (:func:`lexisg_jax.optim.optimize`).
@@ -80,6 +83,7 @@ from ..room_batches import subsample_segment
 from ..sim3 import Sim3
 from ..transition_edges import EdgeFusionParams, estimate_transition_edge
 from .config import MapperConfig
+from .merge_check import merge_disagreement
 from .objects import empty_room_objects, lift_objects, voxel_downsample
 from .state import EdgeRecord, FrameLog, MapResult, RoomRecord, RoomStatus, Timing, compose_params
 
@@ -277,6 +281,8 @@ class StreamingMapper:
         self._finished = False
         self._feature_dim = 0
         self._merge_recon: Optional[RoomReconstruction] = None
+        self.merge_rejections: List[Tuple[int, int, str]] = []
+        """(old room, new room, reason) of every proposed merge that verification rejected."""
         self._solved_edges = 0  # edges covered by the last optimisation
 
     # --- timing helpers ------------------------------------------------------------
@@ -706,7 +712,16 @@ class StreamingMapper:
         )
         recon, reason = self._reconstruct(cand.images, ids)
         if recon is None:
+            self.merge_rejections.append((old.id, new.id, f"reconstruction failed: {reason}"))
             return None
+        cfg = self.config
+        why = merge_disagreement(
+            ids, _host(recon.poses.wxyz_xyz_logs, onp.float64), _host(recon.depth, onp.float64),
+            _host(recon.intrinsics, onp.float64), cand.images, old.frame_ids, old.local_poses, new.frame_ids, new.local_poses,
+            cfg.merge_max_rotation, cfg.merge_max_scale_spread, cfg.merge_min_overlap)
+        if why is not None:
+            self.merge_rejections.append((old.id, new.id, why))
+            return None  # verification failed: graph unchanged
         self._fill_record(cand, recon)
         depth = onp.asarray(recon.depth)
         all_depth = {int(f): depth[k] for k, f in enumerate(ids)}
@@ -740,6 +755,7 @@ class StreamingMapper:
             ratio = self._scale_ratio(a, b, da, db)
             fused = self._fuse(a, b, p_ids, q_ids, t_pq, valid, ratio)
             if fused is None:
+                self.merge_rejections.append((old.id, new.id, f"edge to room {other} could not be re-estimated"))
                 return None  # verification failed: graph unchanged
             src = ", ".join(f"{e.a}->{e.b}" for e in group)
             new_edges.append(EdgeRecord(

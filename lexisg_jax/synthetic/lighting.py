@@ -16,7 +16,7 @@ Per pixel (all numpy, float32 where it is hot):
 4. *Camera* (:class:`CameraEffects`): auto exposure (the frame's mean brought to a
    target, gain clipped, so exposure changes from frame to frame with the content),
    vignetting ``1 - v r^2`` (``r = 1`` in the corners), a lens blur (Gaussian,
-   0.6 px), shot noise
+   0.4 px), shot noise
    ``shot * sqrt(level)`` and read noise (8-bit levels, Gaussian, seeded by the
    pose so a pose always gives the same image), gamma 2, rounding to uint8.
 """
@@ -49,7 +49,7 @@ class CameraEffects:
     read_noise: float = 0.8
     shot_noise: float = 0.12
     noise: bool = True
-    blur: float = 0.6
+    blur: float = 0.4
     """Lens point spread, Gaussian sigma in pixels (0: none)."""
 
 

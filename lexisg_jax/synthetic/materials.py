@@ -40,7 +40,7 @@ def room_materials(rng: np.random.Generator, kind: str) -> Dict[str, Material]:
     elif rng.random() < 0.5:
         wall = Material(_pick(rng, "wallpaper/"), _tint(rng, (0.05, 0.35), (0.8, 1.0), hue), 200.0)
     else:
-        wall = Material(_pick(rng, "plaster/"), _tint(rng, (0.1, 0.45), (0.8, 1.0), hue), 100.0)
+        wall = Material(_pick(rng, "plaster/"), _tint(rng, (0.1, 0.45), (0.8, 1.0), hue), 130.0)
     if kind in _WET:
         floor = Material(_pick(rng, "tiles/"), _tint(rng, (0.05, 0.4), (0.6, 0.95)), 200.0)
     elif kind == "corridor":

@@ -91,7 +91,7 @@ def _shade(base: Sequence[float], *terms: np.ndarray) -> np.ndarray:
     return np.clip(_rgb(base) * out[..., None], 0, 1)
 
 
-def _blobs(rng: np.random.Generator, img: np.ndarray, per_texel: float = 1 / 45) -> np.ndarray:
+def _blobs(rng: np.random.Generator, img: np.ndarray, per_texel: float = 1 / 30) -> np.ndarray:
     """Multi-scale detail: soft-edged flecks (ellipses of random size 1-8 texels,
     aspect and angle), 35 % darker to 35 % lighter, over the whole texture: what
     feature detectors hold on to, irregular so that neighbourhoods are distinct."""
@@ -403,19 +403,34 @@ class TextureAtlas:
         return self.names.index(name)
 
     def sample(self, tex: np.ndarray, u: np.ndarray, v: np.ndarray,
-               footprint: Optional[np.ndarray] = None) -> np.ndarray:
-        """Texels ``(N, 3)`` uint8 at level-0 coordinates ``(u, v)`` of textures ``tex``.
-
-        ``footprint``: texels (level 0) one pixel covers; picks the mip level."""
+               footprint: Optional[np.ndarray] = None, bilinear: bool = True) -> np.ndarray:
+        """Colours ``(N, 3)`` float32 in ``[0, 255]`` at level-0 coordinates ``(u, v)``
+        of textures ``tex``: bilinear between the four nearest texels of the mip level
+        that ``footprint`` (texels of level 0 one pixel covers) selects."""
         if footprint is None:
             lvl = np.zeros(len(u), np.int64)
         else:
-            lvl = np.clip(np.floor(np.log2(np.maximum(footprint, 1.0)) + 0.3), 0, MIP_LEVELS - 1).astype(np.int64)
+            lvl = np.clip(np.floor(np.log2(np.maximum(footprint, 1.0))), 0, MIP_LEVELS - 1).astype(np.int64)
         s = np.int64(self.size) >> lvl
-        ui = np.floor(u).astype(np.int64) >> lvl
-        vi = np.floor(v).astype(np.int64) >> lvl
-        idx = self.offsets[tex, lvl] + (vi & (s - 1)) * s + (ui & (s - 1))
-        return np.take(self.texels, idx, axis=0)
+        base = self.offsets[tex, lvl]
+        m = s - 1
+        inv = np.ldexp(np.float32(1.0), -lvl.astype(np.int32)).astype(np.float32)
+        ul = np.asarray(u, np.float32) * inv
+        vl = np.asarray(v, np.float32) * inv
+        if not bilinear:
+            idx = base + (np.floor(vl).astype(np.int64) & m) * s + (np.floor(ul).astype(np.int64) & m)
+            return np.take(self.texels, idx, axis=0).astype(np.float32)
+        ul -= np.float32(0.5)
+        vl -= np.float32(0.5)
+        u0, v0 = np.floor(ul), np.floor(vl)
+        fu, fv = (ul - u0)[:, None], (vl - v0)[:, None]
+        u0, v0 = u0.astype(np.int64), v0.astype(np.int64)
+        ua, ub = u0 & m, (u0 + 1) & m
+        va, vb = (v0 & m) * s + base, ((v0 + 1) & m) * s + base
+        t = self.texels
+        top = np.take(t, va + ua, axis=0) * (1 - fu) + np.take(t, va + ub, axis=0) * fu
+        bot = np.take(t, vb + ua, axis=0) * (1 - fu) + np.take(t, vb + ub, axis=0) * fu
+        return top * (1 - fv) + bot * fv
 
 
 def face_uv(vertices: np.ndarray, faces: np.ndarray, density: float, rotation: np.ndarray,

@@ -138,7 +138,7 @@ class World:
         v = M[:, 1, 0] * p[:, 0] + M[:, 1, 1] * p[:, 1] + M[:, 1, 2] * p[:, 2] + M[:, 1, 3]
         fp = None if footprint is None else footprint * self.face_density[faces]
         tex = self.atlas.sample(self.face_texture[faces], u, v, fp)
-        return tex.astype(np.float32) * np.float32(1 / 255) * self.face_tint[faces]
+        return tex * np.float32(1 / 255) * self.face_tint[faces]
 
     @property
     def class_names(self) -> Tuple[str, ...]:
