@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -84,7 +86,9 @@ def test_zero_noise_reproduces_ground_truth(seq):
     m = fe.segmenter.segment(imgs, ids)
     gt = np.stack([seq.instance(i) for i in ids])
     masks = np.asarray(m.masks)
-    track = np.concatenate([[0], np.asarray(m.track_ids)])
+    # Track ids are the tracker's numbering, not the instance ids; each maps to one instance.
+    assert [int(t) for t in m.track_ids] != [fe.segmenter.instance_of(int(t)) for t in m.track_ids]
+    track = np.concatenate([[0], [fe.segmenter.instance_of(int(t)) for t in m.track_ids]])
     objects = {k for k, v in seq.instances.items() if v.is_object}
     mapped = track[masks]
     obj_px = np.isin(gt, list(objects))
@@ -96,12 +100,13 @@ def test_zero_noise_reproduces_ground_truth(seq):
             px = gt[f] == inst
             expect = px.sum() >= noise.seg_min_pixels  # only tiny objects are dropped
             assert (masks[f][px] > 0).all() == expect and (masks[f][px] > 0).any() == expect
-    assert all(seq.instances[int(t)].label == lab for t, lab in zip(m.track_ids, m.labels))
+    assert all(seq.instances[fe.segmenter.instance_of(int(t))].label == lab for t, lab in zip(m.track_ids, m.labels))
 
 
 def test_reconstruction_noise_matches_configured_levels(seq):
     noise = SimulatedNoise(seed=3, scale_log_std=0.1, rotation_drift=2.0, translation_drift=0.05,
-                           depth_log_std=0.03, depth_outlier_prob=0.02, failure_prob=0.15)
+                           depth_log_std=0.03, depth_outlier_prob=0.02, failure_prob=0.15,
+                           visit_gap=0.0)  # one visit per batch (visits: the next test)
     rec = SimulatedReconstructor(seq, noise)
     rng = np.random.default_rng(0)
     scales, t_err, r_err, d_err, out_frac, fails = [], [], [], [], [], []
@@ -139,6 +144,33 @@ def test_reconstruction_noise_matches_configured_levels(seq):
     assert np.std(np.concatenate(r_err)) == pytest.approx(np.radians(2.0), rel=0.1)
     assert np.std(np.concatenate(d_err)) == pytest.approx(0.03, rel=0.05)
     assert np.mean(out_frac) == pytest.approx(0.02, rel=0.15)
+
+
+def test_two_visits_are_registered_by_their_shared_content(seq):
+    """A batch of two visits: registered with a small error when they see the same
+    surfaces, with a gross error (a yaw of 20 deg or more) when they do not."""
+    noise = SimulatedNoise.zero(seed=1, min_covisibility=0.1, visit_rotation_std=1.0)
+    rec = SimulatedReconstructor(seq, noise)
+    rooms = np.array([seq.frame_info(i).room_id for i in range(N)])
+    starts = [i for i in range(N - 8) if len(set(rooms[i : i + 8])) == 1]
+    pairs = [(a, b) for a in starts[::6] for b in starts[::6] if b > a + 40]
+    big = small = 0
+    for a, b in pairs[:40]:
+        ids = np.r_[a : a + 8, b : b + 8]
+        covis = rec.covisibility(ids[:8], ids[8:])
+        imgs, ids = _batch(seq, ids)
+        out = _mats(rec.reconstruct(imgs, ids).poses)
+        T = seq.poses_c2w[ids]
+        rel = np.linalg.inv(T[0]) @ T
+        err = Rotation.from_matrix(out[8:, :3, :3] @ np.transpose(rel[8:, :3, :3], (0, 2, 1))).magnitude()
+        assert np.ptp(err) < 1e-6  # one rigid error for the whole visit
+        if covis >= 0.1:
+            small += 1
+            assert np.degrees(err.max()) < 5.0
+        else:
+            big += 1
+            assert np.degrees(err.min()) >= 20.0 - 1e-6
+    assert big and small
 
 
 def test_confidence_tracks_depth_error(seq):
@@ -230,7 +262,7 @@ def test_segmenter_misses_and_label_noise(seq):
     seen = detected = 0
     for f in range(len(ids)):
         present = set(np.unique(gt[f]).tolist()) & set(objects)
-        found = {int(m.track_ids[k - 1]) for k in np.unique(masks[f]) if k > 0}
+        found = {seg.instance_of(int(m.track_ids[k - 1])) for k in np.unique(masks[f]) if k > 0}
         assert found <= present
         seen += len(present)
         detected += len(found)
@@ -239,5 +271,52 @@ def test_segmenter_misses_and_label_noise(seq):
     assert len(objects) >= 15
     # Wrong labels are drawn per object: fraction near 0.3 (few objects: loose bound).
     assert 0.05 < np.mean(wrong) < 0.6
-    labels = dict(zip(np.asarray(m.track_ids).tolist(), m.labels))
+    labels = dict(zip([seg.instance_of(int(t)) for t in m.track_ids], m.labels))
     assert all(labels[k] == seg.label_of(k) for k in labels)
+
+
+class _PermutedRooms:
+    """A sequence whose ground-truth room ids are permuted (frames, instances)."""
+
+    def __init__(self, seq, perm):
+        self._seq, self._perm = seq, perm
+        self.instances = {k: dataclasses.replace(v, room_id=perm.get(v.room_id, v.room_id))
+                          for k, v in seq.instances.items()}
+
+    def __getattr__(self, name):
+        return getattr(self._seq, name)
+
+    def frame_info(self, i):
+        fi = self._seq.frame_info(i)
+        return dataclasses.replace(fi, room_id=self._perm[fi.room_id])
+
+
+def test_permuting_ground_truth_room_ids_changes_no_cue_or_loop_closure_decision():
+    from lexisg_jax.mapper.batch import map_sequence
+    from lexisg_jax.mapper.config import MapperConfig
+    from lexisg_jax.synthetic.floorplan import FloorPlanConfig
+    from lexisg_jax.synthetic.sequence import CueThresholds
+
+    world = make_world(WorldConfig(seed=0, plan=FloorPlanConfig(n_rooms=3), texture_size=128))
+    walk = plan_walkthrough(world, WalkthroughConfig(seed=0, revisits=1, fps=3.0))
+    seq = SyntheticSequence(world, walk, PinholeCamera.from_fov(64, 48, 90.0),
+                            thresholds=CueThresholds(door=0.25), cache_size=walk.num_frames + 1)
+    rooms = sorted({int(r) for r in walk.room_ids})
+    perm = dict(zip(rooms, rooms[1:] + rooms[:1]))
+    perm[-1] = -1
+    perm_seq = _PermutedRooms(seq, perm)
+    assert perm_seq.frame_info(0).room_id != seq.frame_info(0).room_id
+    images = np.stack([seq.rgb(i) for i in range(walk.num_frames)])
+    config = MapperConfig(persistence=4, min_room_length=12, exit_persistence=3, lift_objects=False)
+    out = []
+    for src in (seq, perm_seq):
+        fe = make_simulated_frontend(src, SimulatedNoise(seed=0))
+        feats = np.asarray(fe.cue_encoder.encode_images(images))
+        result = map_sequence(images, fe.reconstructor, fe.cue_encoder, None, config=config,
+                              timestamps=walk.timestamps)
+        out.append((feats, result.frame_rooms(), [r.merged_from for r in result.rooms],
+                    [(e.a, e.b, e.kind) for e in result.edges]))
+    (f0, rooms0, merges0, edges0), (f1, rooms1, merges1, edges1) = out
+    assert np.array_equal(f0, f1)  # every cue feature, bit for bit
+    assert np.array_equal(rooms0, rooms1)  # room cuts
+    assert merges0 == merges1 and edges0 == edges1  # loop-closure candidates and merges
