@@ -1,0 +1,9 @@
+"""Image-only front-end: classical multi-view geometry, nothing downloaded.
+
+:mod:`.sfm`            COLMAP (pycolmap) SIFT, matching, incremental mapping, bundle adjustment
+:mod:`.motion`         still-camera / pure-rotation detection and rotation-only poses
+:mod:`.densify`        plane-sweep stereo in JAX (vmapped over frames and planes)
+:mod:`.reconstructor`  the ``Reconstructor`` protocol: room batch -> ``RoomReconstruction``
+
+Needs the ``image`` extra (``pip install "lexisg_jax[image]"``, which adds pycolmap).
+"""

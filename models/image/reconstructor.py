@@ -1,0 +1,270 @@
+"""Image-only reconstructor: a room batch of pixels -> :class:`RoomReconstruction`.
+
+Classical multi-view geometry, nothing downloaded: SIFT, matching, incremental
+registration and bundle adjustment with COLMAP (:mod:`.sfm`, which says why COLMAP),
+then per-frame depth from the triangulated points, densified by plane-sweep stereo
+(:mod:`.densify`). Every room comes out in its own frame (the first registered
+camera) at its own arbitrary scale, normalised so that the median depth of the
+triangulated points is 1; the mapper's Sim(3) room graph fixes the rest.
+
+Outcomes (``ImageReconstructor.last_report`` / the second value of
+:func:`reconstruct_room`):
+
+* ``"ok"``: at least ``min_registered`` frames (and ``min_registered_share`` of the
+  batch) registered. Frames that did not register keep NaN poses, zero depth and
+  zero confidence: they are marked, never invented (a consumer tests
+  ``isfinite(poses)``; :func:`registered_frames`).
+* ``"still"`` / ``"rotation"``: no parallax (:mod:`.motion`). Poses are the recovered
+  rotations with zero translation, depth is unknown (zero, zero confidence), there are
+  no points, and the report carries a warning. Finite: the batch stays one room.
+* ``"failed"``: too few frames registered. Following the protocol's failure channel
+  the result is non-finite (all poses NaN); the report's ``reason`` says why, and
+  with ``on_failure="raise"`` a :class:`ImageFrontendError` carries that reason
+  instead.
+
+The room frame is the camera of the batch's first frame when it registered (the
+protocol's rule); when frame 0 did not register its pose is NaN and the room frame is
+the camera of the first frame that did.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+from typing import Optional, Tuple
+
+import jax
+import numpy as np
+from jax import numpy as jnp
+
+from lexisg_jax.errors import LexisgError
+from lexisg_jax.protocols import PairEstimate, RoomReconstruction, check_frame_ids, check_images
+from lexisg_jax.sim3 import Sim3
+
+from .motion import check_rotation_only
+from .sfm import SfmOptions, SfmResult, camera_matrix, run_sfm
+
+__all__ = [
+    "ImageFrontendConfig",
+    "ImageFrontendError",
+    "ImageFrontendWarning",
+    "ImageReconstructor",
+    "RoomReport",
+    "reconstruct_room",
+    "registered_frames",
+]
+
+
+class ImageFrontendError(LexisgError):
+    """A room batch the image front-end could not reconstruct (message = reason)."""
+
+
+class ImageFrontendWarning(UserWarning):
+    """A room batch reconstructed with a caveat (degenerate motion, unregistered frames)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ImageFrontendConfig:
+    """Settings of the image-only front-end."""
+
+    intrinsics: Optional[Tuple[float, ...]] = None
+    """``(fx, fy, cx, cy)`` in input pixels, when the dataset gives them."""
+    fov_deg: float = 60.0
+    """Horizontal field of view used when ``intrinsics`` is None."""
+    refine_intrinsics: Optional[bool] = None
+    """Refine the focal length in bundle adjustment; None: only when guessed from the FOV."""
+    min_registered: int = 3
+    """Fewest registered frames for a room (smaller batches need all frames)."""
+    min_registered_share: float = 0.5
+    """Smallest share of the batch that must register."""
+    depth_max_side: int = 320
+    """Depth maps (and their intrinsics) at most this many pixels on the long side."""
+    densify: bool = True
+    """Fill depth by plane-sweep stereo (else only the sparse triangulated pixels)."""
+    on_failure: str = "nan"
+    """``"nan"``: return a non-finite result (protocol); ``"raise"``: raise the reason."""
+    sfm: SfmOptions = SfmOptions()
+
+
+@dataclasses.dataclass
+class RoomReport:
+    """How one batch went."""
+
+    status: str
+    """``"ok"``, ``"still"``, ``"rotation"``, ``"single"`` or ``"failed"``."""
+    reason: str
+    registered: np.ndarray
+    """``(F,)`` bool."""
+    support: float = 0.0
+    """Share of verified matches the model explains (:func:`.sfm.epipolar_support`)."""
+    warnings: Tuple[str, ...] = ()
+
+
+def registered_frames(recon: RoomReconstruction) -> np.ndarray:
+    """``(F,)`` bool: frames with a finite pose."""
+    return np.isfinite(np.asarray(recon.poses.wxyz_xyz_logs)).all(axis=-1)
+
+
+def _output_size(h: int, w: int, max_side: int) -> Tuple[int, int, int]:
+    step = max(1, int(np.ceil(max(h, w) / max_side)))
+    return h // step, w // step, step
+
+
+def _scaled_K(K: np.ndarray, step: int) -> np.ndarray:
+    out = K.copy()
+    out[:2, :2] /= step
+    out[:2, 2] = (K[:2, 2] + 0.5) / step - 0.5  # pixel centres stay pixel centres
+    return out
+
+
+def _sim3(T: np.ndarray) -> np.ndarray:
+    """``(N, 4, 4)`` rigid matrices (NaN allowed) -> ``(N, 8)`` Sim3 parameters."""
+    ok = np.isfinite(T).all(axis=(1, 2))
+    out = np.full((T.shape[0], 8), np.nan)
+    if ok.any():
+        out[ok] = np.asarray(Sim3.from_matrix(jnp.asarray(T[ok])).wxyz_xyz_logs, np.float64)
+    return out
+
+
+def _sparse_depth(res: SfmResult, T_wc: np.ndarray, shape: Tuple[int, int], step: int):
+    """Per-frame z-depth at the observed pixels (output resolution), 0 elsewhere."""
+    f = T_wc.shape[0]
+    depth = np.zeros((f,) + shape)
+    if res.obs_frame.size == 0:
+        return depth
+    T_cw = np.linalg.inv(np.where(np.isfinite(T_wc), T_wc, np.eye(4)))
+    p = res.points[res.obs_point]
+    R, t = T_cw[res.obs_frame, :3, :3], T_cw[res.obs_frame, :3, 3]
+    z = np.einsum("nij,nj->ni", R, p)[:, 2] + t[:, 2]
+    uv = np.rint((res.obs_xy + 0.5) / step - 0.5).astype(int)
+    ok = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < shape[1]) & (uv[:, 1] < shape[0])
+    depth[res.obs_frame[ok], uv[ok, 1], uv[ok, 0]] = z[ok]
+    return depth
+
+
+def _result(frame_ids, poses, depth, K, conf, points, colors, pframe, pconf, dtype):
+    f = depth.shape[0]
+    params = _sim3(poses)
+    if np.isfinite(params[0]).all():
+        params[0] = [1.0, 0, 0, 0, 0, 0, 0, 0]
+    cast = lambda x: jnp.asarray(x, dtype)  # noqa: E731
+    return RoomReconstruction(
+        frame_ids=frame_ids,
+        poses=Sim3(wxyz_xyz_logs=cast(params)),
+        depth=cast(depth),
+        intrinsics=cast(np.broadcast_to(K, (f, 3, 3))),
+        confidence=cast(conf),
+        points=cast(points.reshape(-1, 3)),
+        point_colors=cast(colors.reshape(-1, 3)),
+        point_frame=jnp.asarray(pframe, jnp.int32),
+        point_confidence=cast(pconf),
+    )
+
+
+def _to_uint8(images: jax.Array) -> np.ndarray:
+    arr = np.asarray(images)
+    if arr.dtype == np.uint8:
+        return arr
+    return np.rint(np.clip(arr, 0, 1) * 255).astype(np.uint8)
+
+
+def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
+                     config: ImageFrontendConfig = ImageFrontendConfig()
+                     ) -> Tuple[RoomReconstruction, RoomReport]:
+    """Reconstruct one room batch; see the module docstring for the outcomes."""
+    floats = check_images(images)
+    ids = check_frame_ids(frame_ids, floats.shape[0])
+    dtype = floats.dtype
+    rgb = _to_uint8(images)
+    f, h, w, _ = rgb.shape
+    K = camera_matrix(w, h, config.intrinsics, config.fov_deg)
+    refine = config.intrinsics is None if config.refine_intrinsics is None else config.refine_intrinsics
+    oh, ow, step = _output_size(h, w, config.depth_max_side)
+    zeros = np.zeros((f, oh, ow))
+    none3 = np.zeros((0, 3))
+
+    def rotation_only(rots: np.ndarray, status: str, message: str):
+        T = np.tile(np.eye(4), (f, 1, 1))
+        T[:, :3, :3] = rots
+        T[np.isnan(rots).any(axis=(1, 2))] = np.nan
+        reg = np.isfinite(T).all(axis=(1, 2))
+        recon = _result(ids, T, zeros, _scaled_K(K, step), zeros, none3, none3,
+                        np.zeros(0, np.int32), np.zeros(0), dtype)
+        warnings.warn(message, ImageFrontendWarning, stacklevel=3)
+        return recon, RoomReport(status, "", reg, warnings=(message,))
+
+    if f == 1:
+        return rotation_only(np.eye(3)[None], "single", "one frame: pose is the room frame, depth unknown")
+    res = run_sfm(rgb, K, dataclasses.replace(config.sfm, refine_focal=refine))
+    nreg = int(res.registered.sum())
+    need = min(f, max(config.min_registered, int(np.ceil(config.min_registered_share * f))))
+    motion = check_rotation_only(res.matches, K, f, min_matches=config.sfm.min_inliers)
+    if motion.degenerate:
+        what = "camera standing still" if motion.kind == "still" else "pure rotation"
+        return rotation_only(motion.rotations, motion.kind,
+                             f"{what} over {f} frames (parallax {motion.parallax_px:.2f} px): "
+                             "rotations only, no depth; the batch stays one room")
+    if nreg < need:
+        reason = (f"too few registered frames: {nreg} of {f} (need {need})"
+                  + (f"; {res.reason}" if res.reason else ""))
+        if config.on_failure == "raise":
+            raise ImageFrontendError(reason)
+        nan = np.full((f, 4, 4), np.nan)
+        recon = _result(ids, nan, zeros, _scaled_K(K, step), zeros, none3, none3,
+                        np.zeros(0, np.int32), np.zeros(0), dtype)
+        return recon, RoomReport("failed", reason, res.registered, res.support)
+    # Room frame: first registered camera; scale: median point depth 1.
+    anchor = int(np.argmax(res.registered))
+    T = np.linalg.inv(res.cam_to_world[anchor]) @ res.cam_to_world
+    pts = res.points @ np.linalg.inv(res.cam_to_world[anchor])[:3, :3].T + np.linalg.inv(
+        res.cam_to_world[anchor])[:3, 3]
+    room = dataclasses.replace(res, points=pts)
+    sparse = _sparse_depth(room, T, (oh, ow), step)
+    scale = float(np.median(sparse[sparse > 0])) if (sparse > 0).any() else 1.0
+    T[:, :3, 3] /= scale
+    pts, sparse = pts / scale, sparse / scale
+    Kout = _scaled_K(res.K, step)
+    depth, conf = sparse, (sparse > 0).astype(np.float64)
+    if config.densify:
+        from .densify import densify_depth
+
+        small = np.stack([_resize(im, ow, oh) for im in rgb]) if step > 1 else rgb
+        depth, conf = densify_depth(small, T, Kout, sparse)
+    # Points: the triangulated ones, owned by their first observing frame.
+    pframe = np.full(len(pts), f, np.int64)
+    np.minimum.at(pframe, res.obs_point, res.obs_frame)
+    pframe = np.where(pframe >= f, 0, pframe)
+    pconf = 1.0 / (1.0 + res.point_error)
+    notes = []
+    if nreg < f:
+        missing = np.flatnonzero(~res.registered).tolist()
+        notes.append(f"{f - nreg} of {f} frames did not register (batch indices {missing})")
+        warnings.warn(notes[-1], ImageFrontendWarning, stacklevel=2)
+    recon = _result(ids, T, depth, Kout, conf, pts, res.colors, pframe, pconf, dtype)
+    return recon, RoomReport("ok", "", res.registered, res.support, tuple(notes))
+
+
+def _resize(image: np.ndarray, width: int, height: int) -> np.ndarray:
+    import cv2
+
+    return cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)
+
+
+class ImageReconstructor:
+    """The :class:`~lexisg_jax.protocols.Reconstructor` of the image front-end.
+
+    ``last_report`` holds the :class:`RoomReport` of the latest ``reconstruct`` call.
+    """
+
+    def __init__(self, config: ImageFrontendConfig = ImageFrontendConfig()) -> None:
+        self.config = config
+        self.last_report: Optional[RoomReport] = None
+
+    def reconstruct(self, images: jax.Array, frame_ids: jax.Array) -> RoomReconstruction:
+        recon, self.last_report = reconstruct_room(images, frame_ids, self.config)
+        return recon
+
+    def relative_pose(self, images_p: jax.Array, images_q: jax.Array) -> PairEstimate:
+        from .pairs import estimate_pairs
+
+        return estimate_pairs(images_p, images_q, self.config)
