@@ -228,3 +228,46 @@ def test_real_frames_register_and_agree_with_their_poses_and_depth():
     assert np.median(np.abs(d[sparse] * s - g[sparse]) / g[sparse]) < 0.05
     assert np.median(np.abs(d[dense] * s - g[dense]) / g[dense]) < 0.2
     assert dense.sum() > 0.3 * g.size
+
+
+def test_pairs_without_overlap_or_room_depth_are_invalid():
+    from models.image.pairs import DepthCache, estimate_pairs
+
+    rng = np.random.default_rng(5)
+    p = rng.integers(0, 255, (2, 96, 128, 3), dtype=np.uint8)
+    q = rng.integers(0, 255, (2, 96, 128, 3), dtype=np.uint8)
+    est, reasons = estimate_pairs(p, q, DepthCache())
+    assert not np.asarray(est.valid).any() and est.is_finite()
+    assert all("room depth unknown" in r for r in reasons)
+    cache = DepthCache()
+    for im in (*p, *q):
+        cache.put(im, np.ones((48, 64)), K / 2, K)
+    est, reasons = estimate_pairs(p, q, cache)
+    assert not np.asarray(est.valid).any()
+    assert all("too little overlap" in r for r in reasons), reasons
+    assert np.isnan(np.asarray(est.T_pq.wxyz_xyz_logs)).all()
+
+
+@pytest.mark.slow
+def test_real_frames_pair_estimate_links_two_rooms_in_sim3():
+    """Rooms {0,1,2} and {2,3,4} reconstructed apart (own frames, own scales); the pair
+    (1 in the first, 3 in the second) predicts where the shared frame 2 lies in the first."""
+    rgb, _, _ = _slambook()
+    model = ImageReconstructor(ImageFrontendConfig(intrinsics=SLAMBOOK_K))
+    ra = model.reconstruct(rgb[:3], np.arange(3))
+    rb = model.reconstruct(rgb[2:], np.arange(2, 5))
+    assert registered_frames(ra).all() and registered_frames(rb).all()
+    est = model.relative_pose(rgb[1:2], rgb[3:4])
+    assert bool(np.asarray(est.valid)[0]), model.last_pair_reasons
+    Ta, Tb = np.asarray(ra.poses.as_matrix()), np.asarray(rb.poses.as_matrix())
+    T_pq = np.asarray(est.T_pq.as_matrix())[0]
+    pred = Ta[1] @ T_pq @ np.linalg.inv(Tb[1]) @ Tb[0]  # frame 2 in room a, via the pair
+    s_pred = np.cbrt(np.linalg.det(pred[:3, :3]))
+    # Rotation within 2 degrees, position within 10 % of the distance from frame 0 to 2,
+    # and the unit ratio agrees with the depth ratio on the shared frame within 10 %.
+    assert _angle_deg(pred[:3, :3] / s_pred @ Ta[2][:3, :3].T) < 2.0
+    assert np.linalg.norm(pred[:3, 3] - Ta[2][:3, 3]) < 0.1 * np.linalg.norm(Ta[2][:3, 3])
+    da, db = np.asarray(ra.depth)[2], np.asarray(rb.depth)[0]
+    both = (da > 0) & (db > 0) & (np.asarray(ra.confidence)[2] >= 1) & (np.asarray(rb.confidence)[0] >= 1)
+    ratio = np.median(da[both] / db[both]) if both.sum() > 10 else np.median(da[da > 0]) / np.median(db[db > 0])
+    assert s_pred == pytest.approx(ratio, rel=0.1)

@@ -42,6 +42,7 @@ from lexisg_jax.protocols import PairEstimate, RoomReconstruction, check_frame_i
 from lexisg_jax.sim3 import Sim3
 
 from .motion import check_rotation_only
+from .pairs import DepthCache, PairOptions, estimate_pairs
 from .sfm import SfmOptions, SfmResult, camera_matrix, run_sfm
 
 __all__ = [
@@ -98,6 +99,8 @@ class RoomReport:
     support: float = 0.0
     """Share of verified matches the model explains (:func:`.sfm.epipolar_support`)."""
     warnings: Tuple[str, ...] = ()
+    K: Optional[np.ndarray] = None
+    """``(3, 3)`` intrinsics at the input resolution after bundle adjustment."""
 
 
 def registered_frames(recon: RoomReconstruction) -> np.ndarray:
@@ -191,7 +194,7 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
         recon = _result(ids, T, zeros, _scaled_K(K, step), zeros, none3, none3,
                         np.zeros(0, np.int32), np.zeros(0), dtype)
         warnings.warn(message, ImageFrontendWarning, stacklevel=3)
-        return recon, RoomReport(status, "", reg, warnings=(message,))
+        return recon, RoomReport(status, "", reg, warnings=(message,), K=K)
 
     if f == 1:
         return rotation_only(np.eye(3)[None], "single", "one frame: pose is the room frame, depth unknown")
@@ -241,7 +244,7 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
         notes.append(f"{f - nreg} of {f} frames did not register (batch indices {missing})")
         warnings.warn(notes[-1], ImageFrontendWarning, stacklevel=2)
     recon = _result(ids, T, depth, Kout, conf, pts, res.colors, pframe, pconf, dtype)
-    return recon, RoomReport("ok", "", res.registered, res.support, tuple(notes))
+    return recon, RoomReport("ok", "", res.registered, res.support, tuple(notes), res.K)
 
 
 def _resize(image: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -253,18 +256,31 @@ def _resize(image: np.ndarray, width: int, height: int) -> np.ndarray:
 class ImageReconstructor:
     """The :class:`~lexisg_jax.protocols.Reconstructor` of the image front-end.
 
-    ``last_report`` holds the :class:`RoomReport` of the latest ``reconstruct`` call.
+    ``last_report`` holds the :class:`RoomReport` of the latest ``reconstruct`` call and
+    ``last_pair_reasons`` why each pair of the latest ``relative_pose`` call was invalid
+    (empty strings for valid pairs). ``relative_pose`` takes its scale from the depth of
+    frames this object reconstructed (kept in ``depth_cache``; see :mod:`.pairs`).
     """
 
-    def __init__(self, config: ImageFrontendConfig = ImageFrontendConfig()) -> None:
+    def __init__(self, config: ImageFrontendConfig = ImageFrontendConfig(),
+                 pair_options: PairOptions = PairOptions()) -> None:
         self.config = config
+        self.pair_options = pair_options
+        self.depth_cache = DepthCache()
         self.last_report: Optional[RoomReport] = None
+        self.last_pair_reasons: Tuple[str, ...] = ()
 
     def reconstruct(self, images: jax.Array, frame_ids: jax.Array) -> RoomReconstruction:
-        recon, self.last_report = reconstruct_room(images, frame_ids, self.config)
+        recon, report = reconstruct_room(images, frame_ids, self.config)
+        self.last_report = report
+        if report.status == "ok":
+            rgb = _to_uint8(images)
+            depth, K = np.asarray(recon.depth), np.asarray(recon.intrinsics)
+            for k in np.flatnonzero(report.registered):
+                self.depth_cache.put(rgb[k], depth[k], K[k], report.K)
         return recon
 
     def relative_pose(self, images_p: jax.Array, images_q: jax.Array) -> PairEstimate:
-        from .pairs import estimate_pairs
-
-        return estimate_pairs(images_p, images_q, self.config)
+        est, self.last_pair_reasons = estimate_pairs(images_p, images_q, self.depth_cache,
+                                                     self.pair_options)
+        return est

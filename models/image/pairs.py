@@ -1,0 +1,181 @@
+"""Two-view relative Sim(3) between frames of adjacent rooms (transition edges, eq. 2).
+
+For each pair ``(p, q)``: SIFT (COLMAP's, in memory), mutual nearest-neighbour
+matching with Lowe's ratio test (OpenCV), an essential matrix by RANSAC and its pose
+(OpenCV ``findEssentialMat`` / ``recoverPose``), and triangulation of the inliers at
+unit baseline. Two-view geometry fixes rotation and translation direction only;
+the length of the translation and the ratio of the two rooms' units come from the
+rooms' own depth maps (depth ratios): ``alpha = median(depth_p / z_p)`` and
+``beta = median(depth_q / z_q)`` over the inliers where the rooms have depth, then
+``T_pq = [(alpha / beta) R | alpha t]`` maps q-camera points in q's room units to
+p-camera points in p's room units (the protocol's convention).
+
+The depth maps are those the same :class:`~.reconstructor.ImageReconstructor`
+produced for these exact images (looked up by a digest of the pixels). A pair is
+invalid (``valid = False``, NaN) when it has too few inliers (too little overlap), too
+little parallax to fix a translation, or a frame whose room depth is unknown.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+from collections import OrderedDict
+from typing import Optional, Tuple
+
+import cv2
+import jax
+import numpy as np
+import pycolmap
+from jax import numpy as jnp
+
+from lexisg_jax.protocols import PairEstimate, check_images
+from lexisg_jax.sim3 import Sim3
+
+__all__ = ["DepthCache", "PairOptions", "estimate_pair", "estimate_pairs", "image_digest"]
+
+
+@dataclasses.dataclass(frozen=True)
+class PairOptions:
+    min_inliers: int = 30
+    """Fewest essential-matrix inliers (with depth in both rooms) for a valid pair."""
+    min_parallax_deg: float = 1.0
+    """Median triangulation angle below which the translation is not observable."""
+    ratio: float = 0.8
+    max_features: int = 4096
+
+
+def image_digest(image: np.ndarray) -> str:
+    """A key for one uint8 image (its shape and pixels)."""
+    arr = np.ascontiguousarray(image)
+    return hashlib.blake2b(arr.tobytes() + str(arr.shape).encode(), digest_size=16).hexdigest()
+
+
+class DepthCache:
+    """Depth maps of recently reconstructed frames.
+
+    digest -> (depth, K of the depth map, K of the image), oldest dropped first.
+    """
+
+    def __init__(self, capacity: int = 256) -> None:
+        self.capacity = capacity
+        self._items: "OrderedDict[str, Tuple[np.ndarray, np.ndarray, np.ndarray]]" = OrderedDict()
+
+    def put(self, image: np.ndarray, depth: np.ndarray, K_depth: np.ndarray, K_image: np.ndarray) -> None:
+        key = image_digest(image)
+        self._items[key] = (np.asarray(depth, np.float32), np.asarray(K_depth, np.float64),
+                            np.asarray(K_image, np.float64))
+        self._items.move_to_end(key)
+        while len(self._items) > self.capacity:
+            self._items.popitem(last=False)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def get(self, image: np.ndarray) -> Optional[Tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        return self._items.get(image_digest(image))
+
+
+def _sift(grey: np.ndarray, max_features: int) -> Tuple[np.ndarray, np.ndarray]:
+    opts = pycolmap.FeatureExtractionOptions()
+    opts.num_threads = 1
+    opts.sift.max_num_features = max_features
+    extractor = pycolmap.FeatureExtractor.create(opts, pycolmap.Device.cpu)
+    kp, desc = extractor.extract_from_uint8_array(np.ascontiguousarray(grey))
+    xy = np.asarray(pycolmap.keypoints_to_matrix(kp), np.float64).reshape(-1, 4)[:, :2] - 0.5
+    return xy, np.asarray(desc.data, np.float32).reshape(len(xy), -1)
+
+
+def _match(da: np.ndarray, db: np.ndarray, ratio: float) -> np.ndarray:
+    if len(da) < 2 or len(db) < 2:
+        return np.zeros((0, 2), int)
+    bf = cv2.BFMatcher(cv2.NORM_L2)
+    ab = bf.knnMatch(da, db, k=2)
+    ba = {m[0].queryIdx: m[0].trainIdx for m in bf.knnMatch(db, da, k=1) if m}
+    out = [(m.queryIdx, m.trainIdx) for m, n in (x for x in ab if len(x) == 2)
+           if m.distance < ratio * n.distance and ba.get(m.trainIdx) == m.queryIdx]
+    return np.asarray(out, int).reshape(-1, 2)
+
+
+def _sample(depth: np.ndarray, K_depth: np.ndarray, K_img: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Depth at image pixels ``xy`` (image intrinsics ``K_img``), nearest pixel; 0 outside."""
+    ray = (xy - K_img[:2, 2]) / np.diag(K_img)[:2]
+    uv = np.rint(ray * np.diag(K_depth)[:2] + K_depth[:2, 2]).astype(int)
+    h, w = depth.shape
+    ok = (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < w) & (uv[:, 1] < h)
+    out = np.zeros(len(xy))
+    out[ok] = depth[uv[ok, 1], uv[ok, 0]]
+    return np.where(np.isfinite(out), out, 0.0)
+
+
+def estimate_pair(img_p: np.ndarray, img_q: np.ndarray, cache: DepthCache,
+                  options: PairOptions = PairOptions()) -> Tuple[np.ndarray, float, str]:
+    """``(T_pq 4x4, inlier count, "")`` or ``(NaN, 0, reason)`` for uint8 RGB images."""
+    nan = np.full((4, 4), np.nan)
+    dp, dq = cache.get(img_p), cache.get(img_q)
+    if dp is None or dq is None:
+        return nan, 0.0, "room depth unknown for a frame of the pair (not reconstructed here)"
+    K = dp[2]  # the camera is shared; p's room refined it
+    gp, gq = (cv2.cvtColor(i, cv2.COLOR_RGB2GRAY) for i in (img_p, img_q))
+    xp, desc_p = _sift(gp, options.max_features)
+    xq, desc_q = _sift(gq, options.max_features)
+    m = _match(desc_p, desc_q, options.ratio)
+    if len(m) < options.min_inliers:
+        return nan, 0.0, f"too little overlap: {len(m)} matches"
+    a, b = xp[m[:, 0]], xq[m[:, 1]]
+    E, mask = cv2.findEssentialMat(a, b, K, method=cv2.RANSAC, prob=0.999, threshold=1.5)
+    if E is None or E.shape != (3, 3):
+        return nan, 0.0, "no essential matrix"
+    n_in, R, t, mask = cv2.recoverPose(E, a, b, K, mask=mask.copy())
+    inl = mask.ravel() > 0
+    if n_in < options.min_inliers:
+        return nan, 0.0, f"too little overlap: {n_in} inliers"
+    P1 = K @ np.eye(3, 4)
+    P2 = K @ np.c_[R, t]
+    Xh = cv2.triangulatePoints(P1, P2, a[inl].T, b[inl].T)
+    Xp = (Xh[:3] / Xh[3]).T  # camera p, unit baseline
+    Xq = Xp @ R.T + t.ravel()
+    cq = -R.T @ t.ravel()
+    cos = np.sum(Xp * (Xp - cq), 1) / (np.linalg.norm(Xp, axis=1) * np.linalg.norm(Xp - cq, axis=1))
+    if np.degrees(np.median(np.arccos(np.clip(cos, -1, 1)))) < options.min_parallax_deg:
+        return nan, 0.0, "too little parallax to fix the translation"
+    zp, zq = _sample(dp[0], dp[1], K, a[inl]), _sample(dq[0], dq[1], dq[2], b[inl])
+    good = (zp > 0) & (zq > 0) & (Xp[:, 2] > 0) & (Xq[:, 2] > 0)
+    if good.sum() < options.min_inliers:
+        return nan, 0.0, f"too few inliers with room depth: {int(good.sum())}"
+    alpha = float(np.median(zp[good] / Xp[good, 2]))
+    beta = float(np.median(zq[good] / Xq[good, 2]))
+    T = np.eye(4)
+    T[:3, :3] = (alpha / beta) * R.T
+    T[:3, 3] = alpha * (-R.T @ t.ravel())
+    return T, float(good.sum()), ""
+
+
+def _to_uint8(images: jax.Array) -> np.ndarray:
+    arr = np.asarray(images)
+    return arr if arr.dtype == np.uint8 else np.rint(np.clip(arr, 0, 1) * 255).astype(np.uint8)
+
+
+def estimate_pairs(images_p: jax.Array, images_q: jax.Array, cache: DepthCache,
+                   options: PairOptions = PairOptions()) -> Tuple[PairEstimate, Tuple[str, ...]]:
+    """A :class:`PairEstimate` for ``M`` pairs and the reason of each invalid pair."""
+    fp, fq = check_images(images_p, "images_p"), check_images(images_q, "images_q")
+    if fp.shape[0] != fq.shape[0]:
+        from lexisg_jax.errors import field_error
+
+        raise field_error("images_q", None, f"{fq.shape[0]} images for {fp.shape[0]} in images_p")
+    up, uq = _to_uint8(images_p), _to_uint8(images_q)
+    mats, conf, reasons = [], [], []
+    for a, b in zip(up, uq):
+        T, c, why = estimate_pair(a, b, cache, options)
+        mats.append(T)
+        conf.append(c)
+        reasons.append(why)
+    mats_a = np.stack(mats)
+    ok = np.isfinite(mats_a).all(axis=(1, 2))
+    params = np.full((len(mats), 8), np.nan)
+    if ok.any():
+        params[ok] = np.asarray(Sim3.from_matrix(jnp.asarray(mats_a[ok])).wxyz_xyz_logs)
+    est = PairEstimate(T_pq=Sim3(wxyz_xyz_logs=jnp.asarray(params, fp.dtype)),
+                       confidence=jnp.asarray(conf, fp.dtype), valid=jnp.asarray(ok))
+    return est, tuple(reasons)
