@@ -43,13 +43,14 @@ class SfmOptions:
     min_inliers: int = 15
     """Geometric-verification inliers for a pair, and 2D-3D inliers to register a frame."""
     init_min_tri_angle: float = 16.0
-    """Triangulation angle (degrees) the initial pair must reach."""
+    """Triangulation angle (degrees) the initial pair must reach in the first trial."""
     refine_focal: bool = True
     """Refine the focal length(s) in bundle adjustment."""
     equalize: bool = False
     """Contrast-limited histogram equalisation before SIFT (helps dim indoor frames)."""
     trials: int = 3
-    """Incremental-mapping runs (different seeds) at most; the best-supported model wins."""
+    """Incremental-mapping runs at most (new seed, half the initial triangulation angle
+    each); the model with most registered frames, then best support, wins."""
     good_support: float = 0.95
     """Stop trying once every frame is registered and this share of matches is explained."""
     num_threads: int = 1
@@ -214,7 +215,9 @@ def _mapper_options(options: SfmOptions, trial: int) -> "pycolmap.IncrementalPip
     mapper.ba_refine_focal_length = options.refine_focal
     mapper.ba_refine_principal_point = False
     mapper.ba_refine_extra_params = False
-    mapper.mapper.init_min_tri_angle = options.init_min_tri_angle
+    # Each further trial halves the initial pair's triangulation angle (small rooms
+    # walked forward rarely have a 16-degree pair; COLMAP's own relaxing stops early).
+    mapper.mapper.init_min_tri_angle = options.init_min_tri_angle / 2 ** trial
     mapper.mapper.abs_pose_min_num_inliers = options.min_inliers
     mapper.mapper.abs_pose_refine_focal_length = options.refine_focal
     mapper.mapper.abs_pose_refine_extra_params = False
