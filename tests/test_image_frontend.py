@@ -241,7 +241,7 @@ def test_pairs_without_overlap_or_room_depth_are_invalid():
     assert all("room depth unknown" in r for r in reasons)
     cache = DepthCache()
     for im in (*p, *q):
-        cache.put(im, np.ones((48, 64)), K / 2, K)
+        cache.put(im, np.ones((48, 64)), np.ones((48, 64)), K / 2, K)
     est, reasons = estimate_pairs(p, q, cache)
     assert not np.asarray(est.valid).any()
     assert all("too little overlap" in r for r in reasons), reasons
@@ -252,7 +252,7 @@ def test_pairs_without_overlap_or_room_depth_are_invalid():
 def test_real_frames_pair_estimate_links_two_rooms_in_sim3():
     """Rooms {0,1,2} and {2,3,4} reconstructed apart (own frames, own scales); the pair
     (1 in the first, 3 in the second) predicts where the shared frame 2 lies in the first."""
-    rgb, _, _ = _slambook()
+    rgb, depth_gt, _ = _slambook()
     model = ImageReconstructor(ImageFrontendConfig(intrinsics=SLAMBOOK_K))
     ra = model.reconstruct(rgb[:3], np.arange(3))
     rb = model.reconstruct(rgb[2:], np.arange(2, 5))
@@ -264,10 +264,34 @@ def test_real_frames_pair_estimate_links_two_rooms_in_sim3():
     pred = Ta[1] @ T_pq @ np.linalg.inv(Tb[1]) @ Tb[0]  # frame 2 in room a, via the pair
     s_pred = np.cbrt(np.linalg.det(pred[:3, :3]))
     # Rotation within 2 degrees, position within 10 % of the distance from frame 0 to 2,
-    # and the unit ratio agrees with the depth ratio on the shared frame within 10 %.
+    # and the unit ratio (room a units per room b unit) within 15 % of the true one,
+    # from the sensor's metric depth of the shared frame 2 in each room.
     assert _angle_deg(pred[:3, :3] / s_pred @ Ta[2][:3, :3].T) < 2.0
     assert np.linalg.norm(pred[:3, 3] - Ta[2][:3, 3]) < 0.1 * np.linalg.norm(Ta[2][:3, 3])
-    da, db = np.asarray(ra.depth)[2], np.asarray(rb.depth)[0]
-    both = (da > 0) & (db > 0) & (np.asarray(ra.confidence)[2] >= 1) & (np.asarray(rb.confidence)[0] >= 1)
-    ratio = np.median(da[both] / db[both]) if both.sum() > 10 else np.median(da[da > 0]) / np.median(db[db > 0])
-    assert s_pred == pytest.approx(ratio, rel=0.1)
+    g = depth_gt[2, ::2, ::2]
+    metres = []
+    for r, k in ((ra, 2), (rb, 0)):
+        d, c = np.asarray(r.depth)[k], np.asarray(r.confidence)[k]
+        tri = (c >= 1.0) & (d > 0) & (g > 0)
+        metres.append(np.median(g[tri] / d[tri]))
+    truth = metres[1] / metres[0]
+    print(f"unit ratio: pair {s_pred:.3f}, sensor depth {truth:.3f}")
+    assert abs(s_pred / truth - 1) < 0.15
+
+
+@pytest.mark.slow
+def test_a_frame_that_does_not_register_is_marked_not_invented():
+    rgb, _, _ = _slambook()
+    small = np.ascontiguousarray(rgb[:, ::2, ::2])
+    noise = np.random.default_rng(0).integers(0, 255, small.shape[1:], dtype=np.uint8)
+    images = np.concatenate([noise[None], small[1:]])
+    cfg = ImageFrontendConfig(intrinsics=tuple(np.array(SLAMBOOK_K) / 2), densify=False)
+    with pytest.warns(ImageFrontendWarning, match=r"1 of 5 frames did not register \(batch indices \[0\]\)"):
+        recon, report = reconstruct_room(images, np.arange(5), cfg)
+    assert report.status == "ok"
+    assert registered_frames(recon).tolist() == [False, True, True, True, True]
+    # The room frame is the first registered camera; the unregistered frame has no depth.
+    assert np.allclose(np.asarray(recon.poses.as_matrix())[1], np.eye(4), atol=1e-5)
+    assert float(np.abs(np.asarray(recon.depth)[0]).max()) == 0.0
+    assert float(np.asarray(recon.confidence)[0].max()) == 0.0
+    assert (np.asarray(recon.point_frame) >= 1).all()

@@ -41,13 +41,11 @@ class SweepOptions:
 
 
 def _box(x: jax.Array, k: int) -> jax.Array:
-    """Mean over a ``k x k`` window, the image extended by its edge values."""
+    """Mean over a ``k x k`` window (separable sums), the image extended by its edges."""
     pad = k // 2
     xp = jnp.pad(x, pad, mode="edge")
-    c = jnp.cumsum(jnp.cumsum(xp, 0), 1)
-    c = jnp.pad(c, ((1, 0), (1, 0)))
-    h, w = x.shape
-    s = c[k:k + h, k:k + w] - c[:h, k:k + w] - c[k:k + h, :w] + c[:h, :w]
+    s = jax.lax.reduce_window(xp, 0.0, jax.lax.add, (k, 1), (1, 1), "VALID")
+    s = jax.lax.reduce_window(s, 0.0, jax.lax.add, (1, k), (1, 1), "VALID")
     return s / (k * k)
 
 

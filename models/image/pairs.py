@@ -54,17 +54,19 @@ def image_digest(image: np.ndarray) -> str:
 class DepthCache:
     """Depth maps of recently reconstructed frames.
 
-    digest -> (depth, K of the depth map, K of the image), oldest dropped first.
+    digest -> (depth, confidence, K of the depth map, K of the image), oldest dropped
+    first.
     """
 
     def __init__(self, capacity: int = 256) -> None:
         self.capacity = capacity
-        self._items: "OrderedDict[str, Tuple[np.ndarray, np.ndarray, np.ndarray]]" = OrderedDict()
+        self._items: "OrderedDict[str, Tuple[np.ndarray, ...]]" = OrderedDict()
 
-    def put(self, image: np.ndarray, depth: np.ndarray, K_depth: np.ndarray, K_image: np.ndarray) -> None:
+    def put(self, image: np.ndarray, depth: np.ndarray, confidence: np.ndarray,
+            K_depth: np.ndarray, K_image: np.ndarray) -> None:
         key = image_digest(image)
-        self._items[key] = (np.asarray(depth, np.float32), np.asarray(K_depth, np.float64),
-                            np.asarray(K_image, np.float64))
+        self._items[key] = (np.asarray(depth, np.float32), np.asarray(confidence, np.float32),
+                            np.asarray(K_depth, np.float64), np.asarray(K_image, np.float64))
         self._items.move_to_end(key)
         while len(self._items) > self.capacity:
             self._items.popitem(last=False)
@@ -72,7 +74,7 @@ class DepthCache:
     def __len__(self) -> int:
         return len(self._items)
 
-    def get(self, image: np.ndarray) -> Optional[Tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    def get(self, image: np.ndarray) -> Optional[Tuple[np.ndarray, ...]]:
         return self._items.get(image_digest(image))
 
 
@@ -97,15 +99,38 @@ def _match(da: np.ndarray, db: np.ndarray, ratio: float) -> np.ndarray:
     return np.asarray(out, int).reshape(-1, 2)
 
 
-def _sample(depth: np.ndarray, K_depth: np.ndarray, K_img: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """Depth at image pixels ``xy`` (image intrinsics ``K_img``), nearest pixel; 0 outside."""
+def _sample(entry: Tuple[np.ndarray, ...], xy: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """Room depth at image pixels ``xy`` and whether it was triangulated (not densified).
+
+    A triangulated pixel within one depth-map pixel is preferred (the pair's SIFT
+    keypoints mostly are the room's); else the nearest pixel's densified depth.
+    0 where unknown or outside.
+    """
+    depth, conf, K_depth, K_img = entry
     ray = (xy - K_img[:2, 2]) / np.diag(K_img)[:2]
     uv = np.rint(ray * np.diag(K_depth)[:2] + K_depth[:2, 2]).astype(int)
     h, w = depth.shape
-    ok = (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < w) & (uv[:, 1] < h)
     out = np.zeros(len(xy))
-    out[ok] = depth[uv[ok, 1], uv[ok, 0]]
-    return np.where(np.isfinite(out), out, 0.0)
+    best = np.full(len(xy), -1.0)
+    for du in (0, -1, 1):
+        for dv in (0, -1, 1):
+            u, v = uv[:, 0] + du, uv[:, 1] + dv
+            ok = (u >= 0) & (v >= 0) & (u < w) & (v < h)
+            c = np.full(len(xy), -1.0)
+            c[ok] = conf[v[ok], u[ok]]
+            d = np.zeros(len(xy))
+            d[ok] = depth[v[ok], u[ok]]
+            near = (du == 0) & (dv == 0)
+            take = (d > 0) & np.isfinite(d) & ((c >= 1.0) & (best < 1.0) | (near & (best < 0)))
+            out[take], best[take] = d[take], c[take]
+    tri = best >= 1.0
+    return out, tri
+
+
+def _depth_scale(z_room: np.ndarray, tri: np.ndarray, z_pair: np.ndarray) -> Optional[float]:
+    """Median room-units per pair-unit, from triangulated pixels when there are 8."""
+    use = tri if tri.sum() >= 8 else z_room > 0
+    return float(np.median(z_room[use] / z_pair[use])) if use.any() else None
 
 
 def estimate_pair(img_p: np.ndarray, img_q: np.ndarray, cache: DepthCache,
@@ -115,7 +140,7 @@ def estimate_pair(img_p: np.ndarray, img_q: np.ndarray, cache: DepthCache,
     dp, dq = cache.get(img_p), cache.get(img_q)
     if dp is None or dq is None:
         return nan, 0.0, "room depth unknown for a frame of the pair (not reconstructed here)"
-    K = dp[2]  # the camera is shared; p's room refined it
+    K = dp[3]  # the camera is shared; p's room refined it
     gp, gq = (cv2.cvtColor(i, cv2.COLOR_RGB2GRAY) for i in (img_p, img_q))
     xp, desc_p = _sift(gp, options.max_features)
     xq, desc_q = _sift(gq, options.max_features)
@@ -139,12 +164,13 @@ def estimate_pair(img_p: np.ndarray, img_q: np.ndarray, cache: DepthCache,
     cos = np.sum(Xp * (Xp - cq), 1) / (np.linalg.norm(Xp, axis=1) * np.linalg.norm(Xp - cq, axis=1))
     if np.degrees(np.median(np.arccos(np.clip(cos, -1, 1)))) < options.min_parallax_deg:
         return nan, 0.0, "too little parallax to fix the translation"
-    zp, zq = _sample(dp[0], dp[1], K, a[inl]), _sample(dq[0], dq[1], dq[2], b[inl])
+    (zp, tp), (zq, tq) = _sample(dp, a[inl]), _sample(dq, b[inl])
     good = (zp > 0) & (zq > 0) & (Xp[:, 2] > 0) & (Xq[:, 2] > 0)
     if good.sum() < options.min_inliers:
         return nan, 0.0, f"too few inliers with room depth: {int(good.sum())}"
-    alpha = float(np.median(zp[good] / Xp[good, 2]))
-    beta = float(np.median(zq[good] / Xq[good, 2]))
+    alpha = _depth_scale(zp[good], tp[good], Xp[good, 2])
+    beta = _depth_scale(zq[good], tq[good], Xq[good, 2])
+    assert alpha is not None and beta is not None
     T = np.eye(4)
     T[:3, :3] = (alpha / beta) * R.T
     T[:3, 3] = alpha * (-R.T @ t.ravel())

@@ -275,9 +275,10 @@ class ImageReconstructor:
         self.last_report = report
         if report.status == "ok":
             rgb = _to_uint8(images)
-            depth, K = np.asarray(recon.depth), np.asarray(recon.intrinsics)
+            depth, conf = np.asarray(recon.depth), np.asarray(recon.confidence)
+            K = np.asarray(recon.intrinsics)
             for k in np.flatnonzero(report.registered):
-                self.depth_cache.put(rgb[k], depth[k], K[k], report.K)
+                self.depth_cache.put(rgb[k], depth[k], conf[k], K[k], report.K)
         return recon
 
     def relative_pose(self, images_p: jax.Array, images_q: jax.Array) -> PairEstimate:
