@@ -19,8 +19,9 @@ Prints one markdown table:
 * depth after one scale (the median ratio on triangulated pixels): median relative
   error on triangulated and on densified pixels, and the densified coverage;
 * the transition-edge check: rooms {0,1,2} and {2,3,4} reconstructed apart, the pair
-  (1, 3) places the shared frame 2 in the first room (rotation and position error,
-  unit ratio against the depth ratio);
+  (1, 3) places the shared frame 2 in the first room (rotation and position error),
+  and its ratio of room units against the median depth ratio on the shared frame and
+  the true ratio (each room's metres per unit from the sensor's depth);
 * wall time of one room call, cold (includes JAX compilation of the plane sweep) and
   warm, with and without densification.
 """
@@ -130,8 +131,15 @@ def main() -> None:
                      f"{_angle(pred[:3, :3] / sc @ Ta[2][:3, :3].T):.2f} deg / "
                      f"{100 * np.linalg.norm(pred[:3, 3] - Ta[2][:3, 3]) / np.linalg.norm(Ta[2][:3, 3]):.1f} % "
                      "of its distance"))
-        rows.append(("pair (1,3): unit ratio vs depth ratio on frame 2",
-                     f"{sc:.3f} vs {np.median(da[both] / db[both]):.3f}"))
+        g2 = depth_gt[2, ::2, ::2]
+        metres = []
+        for r, k in ((ra, 2), (rb, 0)):
+            dk, ck = np.asarray(r.depth)[k], np.asarray(r.confidence)[k]
+            tri = (ck >= 1.0) & (dk > 0) & (g2 > 0)
+            metres.append(np.median(g2[tri] / dk[tri]))
+        rows.append(("pair (1,3): unit ratio (room 1 units per room 2 unit): pair / depth ratio "
+                     "on the shared frame / truth from sensor depth",
+                     f"{sc:.3f} / {np.median(da[both] / db[both]):.3f} / {metres[1] / metres[0]:.3f}"))
     else:
         rows.append(("pair (1,3)", f"invalid: {model.last_pair_reasons[0]}"))
     rows.append(("one room call (5 frames, 640x480 in, 320x240 depth): cold / warm / sparse only (s)",
