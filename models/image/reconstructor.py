@@ -175,6 +175,8 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
                      config: ImageFrontendConfig = ImageFrontendConfig()
                      ) -> Tuple[RoomReconstruction, RoomReport]:
     """Reconstruct one room batch; see the module docstring for the outcomes."""
+    if config.on_failure not in ("nan", "raise"):
+        raise LexisgError(f"ImageFrontendConfig.on_failure: {config.on_failure!r}, expected 'nan' or 'raise'")
     floats = check_images(images)
     ids = check_frame_ids(frame_ids, floats.shape[0])
     dtype = floats.dtype

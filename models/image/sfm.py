@@ -152,7 +152,19 @@ def _read_matches(db_path: pathlib.Path, index: Dict[int, int]):
 
 
 def run_sfm(images: np.ndarray, K: np.ndarray, options: SfmOptions = SfmOptions()) -> SfmResult:
-    """Reconstruct ``(F, H, W, 3)`` uint8 RGB frames with a shared pinhole camera ``K``."""
+    """Reconstruct ``(F, H, W, 3)`` uint8 RGB frames with a shared pinhole camera ``K``.
+
+    COLMAP's progress log is kept to warnings and errors during the call.
+    """
+    level = pycolmap.logging.minloglevel
+    pycolmap.logging.minloglevel = max(level, 1)
+    try:
+        return _run_sfm(images, K, options)
+    finally:
+        pycolmap.logging.minloglevel = level
+
+
+def _run_sfm(images: np.ndarray, K: np.ndarray, options: SfmOptions) -> SfmResult:
     f, h, w, _ = images.shape
     model, params = _camera_spec(K)
     with tempfile.TemporaryDirectory(prefix="lexisg-sfm-") as tmp:
