@@ -17,6 +17,7 @@ Outcomes (``ImageReconstructor.last_report`` / the second value of
 * ``"still"`` / ``"rotation"``: no parallax (:mod:`.motion`). Poses are the recovered
   rotations with zero translation, depth is unknown (zero, zero confidence), there are
   no points, and the report carries a warning. Finite: the batch stays one room.
+  A one-frame batch (``"single"``) is handled the same way.
 * ``"failed"``: too few frames registered. Following the protocol's failure channel
   the result is non-finite (all poses NaN); the report's ``reason`` says why, and
   with ``on_failure="raise"`` a :class:`ImageFrontendError` carries that reason
