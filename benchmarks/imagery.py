@@ -4,9 +4,9 @@ within a room, over many worlds, plus render speed and a contact sheet.
 
 Usage::
 
-    python benchmarks/imagery.py                       # 10 worlds, 30 anchors each
-    python benchmarks/imagery.py --seeds 3 --anchors 10
-    python benchmarks/imagery.py --sheet benchmarks/results/imagery_contact_sheet.png
+    PYTHONPATH=. python benchmarks/imagery.py          # 10 worlds, 30 anchors each
+    PYTHONPATH=. python benchmarks/imagery.py --seeds 3 --anchors 10
+    PYTHONPATH=. python benchmarks/imagery.py --sheet benchmarks/results/imagery_contact_sheet.png
 
 Per world (``make_world(WorldConfig(seed=s, plan=FloorPlanConfig(n_rooms=5)))``,
 the default walkthrough at 30 frames/s, 320x240, 90 deg HFoV): ``--anchors``
@@ -81,7 +81,7 @@ def main() -> None:
     sift = cv2.SIFT_create()
     cam = PinholeCamera.from_fov(320, 240, 90.0)
     kp, matches, inliers = [], {k: [] for k in KS}, {k: [] for k in KS}
-    render_times = []
+    render_times, cpu_times = [], []
     load0 = os.getloadavg()
     for seed in range(args.seeds):
         world = make_world(WorldConfig(seed=seed, plan=FloorPlanConfig(n_rooms=args.rooms)))
@@ -94,9 +94,10 @@ def main() -> None:
         for i in anchors(walk.room_ids, args.anchors):
             imgs = {}
             for k in (0,) + KS:
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 imgs[k] = r.render(cam, walk.poses_c2w[i + k]).rgb
                 render_times.append(time.perf_counter() - t)
+                cpu_times.append(time.process_time() - c)
             for k in KS:
                 n, m, f = pair_stats(sift, imgs[0], imgs[k])
                 matches[k].append(m)
@@ -121,7 +122,8 @@ def main() -> None:
     below = np.mean(np.array(inliers[5]) < 50) * 100
     print(f"in-room anchors below 50 inliers at k = 5: {below:.1f} % of {len(inliers[5])}")
     print(f"render (RGB + depth + instance + class): median {med * 1e3:.1f} ms/frame = {1 / med:.1f} frames/s "
-          f"over {len(render_times)} renders")
+          f"over {len(render_times)} renders; CPU time of this process: median "
+          f"{statistics.median(cpu_times) * 1e3:.1f} ms/frame = {1 / statistics.median(cpu_times):.1f} frames/s")
 
 
 if __name__ == "__main__":

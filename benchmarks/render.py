@@ -1,15 +1,18 @@
 """Benchmark: render a 6-room apartment walkthrough at 320x240 (RGB, depth, instance, class).
 
-Target (issue 5): 1,500 frames in under 3 minutes on the 2-core dev CPU (>= 8.3 frames/s;
-the renderer's own target is >= 10 frames/s).
+Target: RGB + z-depth + instance + class at >= 10 frames/s at 320x240 on the 2-core
+CPU (1,500 frames in under 3 minutes). Frames are fully shaded: mip-mapped bilinear
+textures, room lights with soft shadows (a second Embree ray per half-resolution
+pixel), corner occlusion, exposure, vignetting, lens blur and sensor noise.
 
 Usage::
 
-    .venv/bin/python benchmarks/render.py                 # 150-frame runs, extrapolated
-    .venv/bin/python benchmarks/render.py --full          # also the whole 1,500 frames
-    .venv/bin/python benchmarks/render.py --frames 300 --repeats 5
+    PYTHONPATH=. python benchmarks/render.py               # 150-frame runs, extrapolated
+    PYTHONPATH=. python benchmarks/render.py --full        # also the whole 1,500 frames
+    PYTHONPATH=. python benchmarks/render.py --frames 300 --repeats 5
 
-It reports the median over ``--repeats`` warm runs of ``--frames`` consecutive frames
+It reports the wall-clock and the process CPU time per frame (the machine may be
+shared: the load average is printed), the median over ``--repeats`` warm runs of ``--frames`` consecutive frames
 taken evenly from the 1,500-frame walkthrough (so all rooms are represented), the raw
 Embree ray rate of the same views, and the extrapolated time for 1,500 frames. World
 generation and walkthrough planning are timed separately (done once per scene).
@@ -51,12 +54,13 @@ def main() -> None:
     picks = np.linspace(0, 1499, args.frames).astype(int)
     renderer.render(cam, walk.poses_c2w[0])  # warm-up (BVH build, ray cache)
 
-    times, cue_times, cast_times = [], [], []
+    times, cpu_times, cue_times, cast_times = [], [], [], []
     for _ in range(args.repeats):
-        s = time.perf_counter()
+        s, c = time.perf_counter(), time.process_time()
         for i in picks:
             f = renderer.render(cam, walk.poses_c2w[i])
         times.append(time.perf_counter() - s)
+        cpu_times.append(time.process_time() - c)
         frames = [(renderer.render(cam, walk.poses_c2w[i]), int(walk.room_ids[i])) for i in picks[:30]]
         s = time.perf_counter()
         for f, room in frames:
@@ -75,6 +79,9 @@ def main() -> None:
           f"{len(world.objects())} objects; make_world {t1 - t0:.2f} s, plan_walkthrough {t2 - t1:.2f} s")
     print(f"render 320x240: {per_frame * 1e3:.1f} ms/frame = {fps:.1f} frames/s "
           f"(median of {args.repeats} x {len(picks)} frames; runs {[round(t, 2) for t in times]} s)")
+    cpu = statistics.median(cpu_times) / len(picks)
+    print(f"render 320x240, CPU time of this process: {cpu * 1e3:.1f} ms/frame = {1 / cpu:.1f} frames/s "
+          "(what one free core would give)")
     print(f"ray cast only: {statistics.median(cast_times) * 1e3:.1f} ms/frame = {rays_per_s / 1e6:.2f} M rays/s")
     print(f"per-frame cue ground truth: {statistics.median(cue_times) * 1e3:.1f} ms/frame")
     print(f"extrapolated 1,500 frames: {1500 * per_frame:.1f} s (target < 180 s)")

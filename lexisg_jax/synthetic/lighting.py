@@ -5,14 +5,14 @@ Per pixel (all numpy, float32 where it is hot):
 1. *Albedo*: the texel of the hit at the mip level of its pixel footprint
    (:meth:`~lexisg_jax.synthetic.world.World.albedo`), times the face's tint,
    squared to linear (gamma 2).
-2. *Light*: the ceiling light of the room the surface belongs to (door frames: the
-   camera's room): ``power * max(n . l, 0) / max(d^2, 0.25)`` in the light's colour,
-   plus the room's ambient level darkened towards the room's edges and corners
+2. *Light* (evaluated at half resolution and interpolated: it varies slowly): the
+   ceiling light of the room the surface belongs to (door frames: the camera's
+   room): ``power * max(n . l, 0) / max(d^2, 0.25)`` in the light's colour, plus the
+   room's ambient level darkened towards the room's edges and corners
    (``1 - 0.45 exp(-d / 0.25 m)`` in the distance to the second-nearest room plane).
-3. *Soft shadows*: at half resolution a second Embree ray from each hit towards a
+3. *Soft shadows*: a second Embree ray from each half-resolution hit towards a
    point of a 0.25 m disc around the light (a fixed per-pixel jitter); a hit before
-   the light shadows the direct term; the half-resolution mask is upsampled and
-   blurred (penumbrae).
+   the light shadows the direct term; the light map is blurred (penumbrae).
 4. *Camera* (:class:`CameraEffects`): auto exposure (the frame's mean brought to a
    target, gain clipped, so exposure changes from frame to frame with the content),
    vignetting ``1 - v r^2`` (``r = 1`` in the corners), a lens blur (Gaussian,
@@ -84,63 +84,68 @@ def _camera_tables(renderer: "Renderer", camera: PinholeCamera):
         ang = rng.uniform(0, 2 * np.pi, sub.size)
         rad = _LIGHT_RADIUS * np.sqrt(rng.uniform(0, 1, sub.size))
         jitter = np.stack([rad * np.cos(ang), rad * np.sin(ang), np.zeros_like(ang)], axis=1).astype(np.float64)
-        cache = (camera, r2.reshape(-1), sub, jitter)
+        rays = camera.pixel_rays().reshape(-1, 3)
+        rlen = np.sqrt((rays**2).sum(axis=1)).astype(np.float32)
+        cache = (camera, r2.reshape(-1).astype(np.float32), sub, jitter, rlen)
         renderer._camera_tables = cache
     return cache
 
 
-def _shadow_mask(renderer: "Renderer", camera: PinholeCamera, pts, n_f, lpos, miss) -> np.ndarray:
-    _, _, sub, jitter = _camera_tables(renderer, camera)
-    H, W = camera.height, camera.width
-    o = pts[sub] + n_f[sub] * 0.01
-    d = lpos[sub].astype(np.float64) + jitter - o
-    keep = ~miss[sub]
-    lit = np.ones(sub.size, np.float32)
-    if keep.any():
-        t = renderer.first_hit(o[keep], d[keep])
-        lit[keep] = (t >= 0.999).astype(np.float32)
-    half = lit.reshape((H + 1) // 2, (W + 1) // 2)
-    full = cv2.resize(half, (W, H), interpolation=cv2.INTER_LINEAR)
-    return cv2.blur(full, (5, 5)).reshape(-1)
+def _light(renderer: "Renderer", camera: PinholeCamera, pose: np.ndarray, pts: np.ndarray, n_f: np.ndarray,
+           room: np.ndarray, miss: np.ndarray) -> np.ndarray:
+    """Linear RGB irradiance ``(n, 3)`` float32 at the half-resolution pixels."""
+    w = renderer.world
+    lpos, lcol, power, amb, box = _room_tables(renderer)
+    p32 = pts.astype(np.float32)
+    lp = lpos[room]
+    L = lp - p32
+    d2 = np.einsum("ij,ij->i", L, L)
+    ndl = np.maximum(np.einsum("ij,ij->i", n_f, L), 0) / np.sqrt(d2)
+    direct = power[room] * ndl / np.maximum(d2, np.float32(0.25))
+    if renderer.shadows:
+        _, _, _, jitter, _ = _camera_tables(renderer, camera)
+        o = pts + n_f * 0.01
+        keep = ~miss
+        if keep.any():
+            t = renderer.first_hit(o[keep], (lp.astype(np.float64) + jitter - o)[keep])
+            lit = np.ones(len(pts), np.float32)
+            lit[keep] = (t >= 0.999).astype(np.float32)
+            direct *= lit
+    b = box[room]
+    dx = np.minimum(p32[:, 0] - b[:, 0], b[:, 2] - p32[:, 0])
+    dy = np.minimum(p32[:, 1] - b[:, 1], b[:, 3] - p32[:, 1])
+    dz = np.minimum(p32[:, 2], np.float32(w.plan.height) - p32[:, 2])
+    ax, ay, az = np.abs(dx), np.abs(dy), np.abs(dz)
+    mid = ax + ay + az - np.maximum(np.maximum(ax, ay), az) - np.minimum(np.minimum(ax, ay), az)
+    ao = 1 - np.float32(0.45) * np.exp(-mid / np.float32(0.25))
+    return (amb[room] * ao + direct)[:, None] * lcol[room]
 
 
 def shade(renderer: "Renderer", camera: PinholeCamera, pose: np.ndarray, pts: np.ndarray, dirs: np.ndarray,
           normals: np.ndarray, faces: np.ndarray, depth: np.ndarray, miss: np.ndarray) -> np.ndarray:
     """uint8 RGB ``(N, 3)`` of the hits ``pts`` (see the module docstring)."""
     w = renderer.world
-    fx = np.float32(camera.fx)
-    lpos, lcol, power, amb, box = _room_tables(renderer)
-    room = w.face_room[faces].astype(np.int64)
+    H, W = camera.height, camera.width
+    _, r2, sub, _, rlen = _camera_tables(renderer, camera)
+    ndd = np.einsum("ij,ij->i", normals, dirs).astype(np.float32)
+    cos = np.abs(ndd) / rlen
+    footprint = depth.astype(np.float32) * rlen / (np.float32(camera.fx) * np.maximum(cos, np.float32(0.3)))
+    alb = w.albedo(pts, faces, footprint)
+    alb *= alb  # to linear
+    # Light varies slowly: evaluated at half resolution, interpolated.
+    fs = faces[sub]
+    room = w.face_room[fs].astype(np.int64)
     if (room < 0).any():
         cam_room = int(w.plan.room_at(pose[None, :2, 3])[0])
         room = np.where(room < 0, max(cam_room, 0), room)
-    dirs32 = dirs.astype(np.float32)
-    n32 = normals.astype(np.float32)
-    ndd = np.einsum("ij,ij->i", n32, dirs32)
-    len2 = np.einsum("ij,ij->i", dirs32, dirs32)
-    rlen = np.sqrt(len2)
-    cos = np.abs(ndd) / rlen
-    footprint = depth.astype(np.float32) * rlen / (fx * np.maximum(cos, np.float32(0.3)))
-    alb = w.albedo(pts, faces, footprint)
-    alb *= alb  # to linear
-    n_f = n32 * -np.sign(ndd)[:, None]
-    p32 = pts.astype(np.float32)
-    L = lpos[room] - p32
-    d2 = np.einsum("ij,ij->i", L, L)
-    ndl = np.maximum(np.einsum("ij,ij->i", n_f, L), 0) / np.sqrt(d2)
-    direct = power[room] * ndl / np.maximum(d2, np.float32(0.25))
-    if renderer.shadows:
-        direct *= _shadow_mask(renderer, camera, pts, n_f.astype(np.float64), lpos[room], miss)
-    b = box[room]
-    dx = np.minimum(p32[:, 0] - b[:, 0], b[:, 2] - p32[:, 0])
-    dy = np.minimum(p32[:, 1] - b[:, 1], b[:, 3] - p32[:, 1])
-    dz = np.minimum(p32[:, 2], np.float32(w.plan.height) - p32[:, 2])
-    dd = np.sort(np.abs(np.stack([dx, dy, dz], axis=1)), axis=1)
-    ao = 1 - np.float32(0.45) * np.exp(-dd[:, 1] / np.float32(0.25))
-    E = (amb[room] * ao + direct)[:, None] * lcol[room]
+    n_f = normals[sub] * -np.sign(ndd[sub])[:, None]
+    E = _light(renderer, camera, pose, pts[sub], n_f, room, miss[sub])
+    E = E.reshape((H + 1) // 2, (W + 1) // 2, 3)
+    if renderer.shadows:  # penumbrae
+        E = cv2.blur(E, (3, 3))
+    E = cv2.resize(E, (W, H), interpolation=cv2.INTER_LINEAR).reshape(-1, 3)
     lin = alb * E
     fx_ = renderer.effects
-    _, r2, _, _ = _camera_tables(renderer, camera)
     gain = np.float32(1.0)
     if fx_.exposure_target > 0:
         m = float(lin.mean()) if lin.size else 1.0

@@ -91,12 +91,15 @@ def _shade(base: Sequence[float], *terms: np.ndarray) -> np.ndarray:
     return np.clip(_rgb(base) * out[..., None], 0, 1)
 
 
-def _blobs(rng: np.random.Generator, img: np.ndarray, per_texel: float = 1 / 30) -> np.ndarray:
-    """Multi-scale detail: soft-edged flecks (ellipses of random size 1-8 texels,
-    aspect and angle), 35 % darker to 35 % lighter, over the whole texture: what
-    feature detectors hold on to, irregular so that neighbourhoods are distinct."""
-    S = img.shape[0]
-    count = int(S * S * per_texel)
+@functools.lru_cache(maxsize=None)
+def _blob_layer(size: int, variant: int) -> np.ndarray:
+    """Multi-scale detail (cached per size and variant): soft-edged flecks, ellipses of
+    random size 1-8 texels, aspect and angle, 35 % darker to 35 % lighter, about one
+    per 30 texels: what feature detectors hold on to, irregular so that
+    neighbourhoods are distinct."""
+    rng = np.random.default_rng([0xB10B, size, variant])
+    S = size
+    count = S * S // 30
     layer = np.zeros((S, S), np.float32)
     ys, xs = rng.integers(0, S, count), rng.integers(0, S, count)
     rad = rng.choice([1, 1, 2, 2, 3, 4, 6, 8], count) * max(S // 512, 1)
@@ -105,7 +108,19 @@ def _blobs(rng: np.random.Generator, img: np.ndarray, per_texel: float = 1 / 30)
     ang = rng.uniform(0, 180, count)
     for y, x, r, q, t, a in zip(ys.tolist(), xs.tolist(), rad.tolist(), minor.tolist(), ang.tolist(), val.tolist()):
         cv2.ellipse(layer, (x, y), (r, q), t, 0, 360, a, -1)
-    layer = cv2.GaussianBlur(layer, (0, 0), 0.7)
+    return cv2.GaussianBlur(layer, (0, 0), 0.7)
+
+
+def _blobs(rng: np.random.Generator, img: np.ndarray) -> np.ndarray:
+    """The texture times ``1 +`` a detail layer (:func:`_blob_layer`), one of four,
+    rolled, flipped and transposed at random per texture."""
+    S = img.shape[0]
+    layer = _blob_layer(S, int(rng.integers(4)))
+    layer = np.roll(layer, (int(rng.integers(S)), int(rng.integers(S))), axis=(0, 1))
+    if rng.random() < 0.5:
+        layer = layer.T
+    if rng.random() < 0.5:
+        layer = layer[::-1]
     return np.clip(img * (1 + layer)[..., None], 0, 1)
 
 

@@ -245,16 +245,26 @@ def _find_hub(plan: FloorPlan, room: Room, boxes: List[Tuple[np.ndarray, np.ndar
         ys = np.array([room.center[1]])
     cand = np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2)
     cand = cand[np.argsort(np.linalg.norm(cand - room.center, axis=1), kind="stable")]
-    for p in cand:
-        if any(_segment_box_distance(p, p, lo, hi) < HUB_CLEARANCE for lo, hi in boxes):
-            continue
-        if all(
-            _segment_box_distance(appr, p, lo, hi) >= LANE_CLEARANCE
-            for _, appr in _approaches(plan, room)
-            for lo, hi in boxes
-        ):
-            return p
-    return None
+    if not boxes:
+        return cand[0]
+    lo = np.array([b[0] for b in boxes])[None, None]  # (1, 1, B, 2)
+    hi = np.array([b[1] for b in boxes])[None, None]
+
+    def dist(pts: np.ndarray) -> np.ndarray:  # (C, S, 2) -> (C,) nearest box distance
+        d = np.maximum(np.maximum(lo - pts[:, :, None], pts[:, :, None] - hi), 0.0)
+        return np.sqrt((d**2).sum(-1)).min(axis=(1, 2))
+
+    ok = dist(cand[:, None]) >= HUB_CLEARANCE
+    for _, appr in _approaches(plan, room):
+        idx = np.flatnonzero(ok)
+        if not len(idx):
+            break
+        n = int(np.ceil(np.linalg.norm(cand[idx] - appr, axis=1).max() / 0.05)) + 1
+        t = np.linspace(0.0, 1.0, max(n, 2))[None, :, None]
+        seg = appr[None, None] + (cand[idx][:, None] - appr[None, None]) * t  # sampled lanes
+        ok[idx] &= dist(seg) >= LANE_CLEARANCE
+    hit = np.flatnonzero(ok)
+    return cand[hit[0]] if len(hit) else None
 
 
 def _place_furniture(rng: np.random.Generator, plan: FloorPlan, room: Room):
