@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-ORDER = ["pose_graph", "pose_graph_budget", "room_logic", "render", "mapper", "paper_tables"]
+ORDER = ["pose_graph", "pose_graph_budget", "room_logic", "render", "imagery", "mapper", "paper_tables"]
 
 HEADER = """# Benchmarks
 

@@ -79,12 +79,11 @@ from lexisg_jax.synthetic import (  # noqa: E402
     make_world,
     plan_walkthrough,
 )
-from models.simulated import SimulatedNoise, make_simulated_frontend  # noqa: E402
+from models.simulated import GROUND_TRUTH_USE, SimulatedNoise, make_simulated_frontend  # noqa: E402
 
 SIMULATED_NOTE = (
     "**Simulated inputs**: synthetic apartments (`lexisg_jax.synthetic`) and the simulated front end "
-    "(`models/simulated.py`: ground truth with model-like noise, no learned model). Not comparable to the "
-    "paper's numbers."
+    "(`models/simulated.py`, no learned model). Not comparable to the paper's numbers."
 )
 X = "X"  # the paper's mark for a failed run / room
 RUN_LABELS = {
@@ -241,7 +240,8 @@ class Scene:
 
 
 def build_scene(seed: int, args: argparse.Namespace) -> Scene:
-    world = make_world(WorldConfig(seed=seed, plan=FloorPlanConfig(n_rooms=args.rooms)))
+    world = make_world(WorldConfig(seed=seed, plan=FloorPlanConfig(n_rooms=args.rooms),
+                                   texture_size=args.texture_size))
     walk = plan_walkthrough(world, WalkthroughConfig(seed=seed, revisits=args.revisits, fps=args.fps))
     camera = PinholeCamera.from_fov(args.width, args.height, 90.0)
     seq = SyntheticSequence(world, walk, camera, cache_size=walk.num_frames + 1)
@@ -434,6 +434,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--rooms", type=int, default=3, help="rooms per apartment besides corridors (3..12, default 3)")
     p.add_argument("--fps", type=float, default=6.0, help="walkthrough frame rate (default 6)")
     p.add_argument("--revisits", type=int, default=1, help="extra trips to earlier rooms (default 1)")
+    p.add_argument("--texture-size", type=int, default=512, help="texels per texture side (quality preset; 128 is quick)")
     p.add_argument("--width", type=int, default=128)
     p.add_argument("--height", type=int, default=96)
     p.add_argument("--gt-points", type=int, default=100_000, help="GT cloud samples for chamfer / rooms")
@@ -441,8 +442,15 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--icp", action="store_true", help="ICP refinement before chamfer (5 cm voxels, 0.1 m)")
     p.add_argument("--no-gt-variant", action="store_true", help="skip the 'LEXI-SG GT' run")
     p.add_argument("--no-ablations", action="store_true", help="skip the batch-size and loop-closure runs")
+    p.add_argument("--no-openlex3d", action="store_true", help="skip the OpenLex3D scores")
+    p.add_argument("--quick", action="store_true",
+                   help="quality preset for many worlds: 2 fps, 64x48, 128-texel textures, no GT variant, no "
+                        "batch-size runs, no OpenLex3D")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "paper_tables.md"))
     args = p.parse_args(argv)
+    if args.quick:
+        args.fps, args.width, args.height, args.texture_size = 2.0, 64, 48, 128
+        args.no_gt_variant, args.no_openlex3d = True, True
     if args.scenes < 1:
         p.error("--scenes must be >= 1")
     seeds = [args.seed + k for k in range(args.scenes)]
@@ -457,7 +465,10 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f"seed {seed}: {len(sc.world.plan.rooms)} rooms, {sc.walk.num_frames} frames, rendered in "
               f"{sc.render_s:.1f} s", flush=True)
         noise = SimulatedNoise(seed=seed)
-        base = MapperConfig()
+        # Room-cut frame counts follow fixed walking times (as the demo's): 1.3 s of
+        # sustained cue, rooms of at least 4.2 s, 0.8 s of absence after an entry.
+        base = MapperConfig(persistence=max(3, round(1.3 * args.fps)), min_room_length=max(10, round(4.2 * args.fps)),
+                            exit_persistence=max(2, round(0.8 * args.fps)))
         runs: Dict[str, RunResult] = {}
         # The GT variant runs first: it goes through every stage of the full run, so the
         # JIT compilation of the first scene lands there and not in the profiled run.
@@ -467,8 +478,9 @@ def main(argv: Optional[List[str]] = None) -> int:
         runs["sliding"] = run_mapper(sc, "sliding", base, noise, objects=False, sliding=True)
         if not args.no_ablations:
             runs["no_lc"] = run_mapper(sc, "no_lc", dataclasses.replace(base, loop_closure=False), noise, False)
-            for b in (30, 90):
-                runs[f"b{b}"] = run_mapper(sc, f"b{b}", dataclasses.replace(base, max_batch=b), noise, False)
+            if not args.quick:
+                for b in (30, 90):
+                    runs[f"b{b}"] = run_mapper(sc, f"b{b}", dataclasses.replace(base, max_batch=b), noise, False)
         for k, r in runs.items():
             ate = fmt(r.scores.ate_rmse if r.scores else None, 4)
             print(f"  {k:8s} {r.seconds:6.1f} s  ATE {ate}  {r.error}", flush=True)
@@ -481,7 +493,8 @@ def main(argv: Optional[List[str]] = None) -> int:
                 info["chamfer"][k] = chamfer_rooms(sc, r, args.icp)
                 if k != "sliding":
                     info["rooms"][k] = room_metrics(sc, r)
-                    info["openlex3d"][k] = openlex3d_scores(sc, r, noise if k == "lexisg" else recon_free_noise(seed))
+                    if not args.no_openlex3d:
+                        info["openlex3d"][k] = openlex3d_scores(sc, r, noise if k == "lexisg" else recon_free_noise(seed))
             except Exception as err:
                 traceback.print_exc()
                 info.setdefault("metric_errors", []).append(f"{k}: {type(err).__name__}: {err}")
@@ -499,11 +512,72 @@ def main(argv: Optional[List[str]] = None) -> int:
     return 0
 
 
+def _stats(vals: List[Optional[float]], worst: str = "max", nd: int = 3) -> List[str]:
+    """mean, std, worst over the finished runs (failed ones counted and shown)."""
+    ok = [v for v in vals if v is not None and onp.isfinite(v)]
+    if not ok:
+        return [X, X, X, f"0/{len(vals)}"]
+    w = max(ok) if worst == "max" else min(ok)
+    return [fmt(float(onp.mean(ok)), nd), fmt(float(onp.std(ok)), nd), fmt(w, nd), f"{len(ok)}/{len(vals)}"]
+
+
+def summary_markdown(seeds, per, ate) -> List[str]:
+    """Mean, standard deviation and worst case per metric and method over all scenes,
+    and how often each end-to-end claim holds (every method ran on the same inputs)."""
+    md = ["", f"## Summary over {len(seeds)} worlds", "",
+          "Every method ran on the same rendered frames and the same front-end noise per world. Worst = the "
+          "largest ATE / chamfer, the smallest precision / recall. " + SIMULATED_NOTE, ""]
+    rows = []
+    for k in RUN_LABELS:
+        if not any(k in per[s]["runs"] for s in seeds):
+            continue
+        rows.append([RUN_LABELS[k], "ATE RMSE (m)"] + _stats([ate(s, k) for s in seeds]))
+    for k in ("sliding", "lexisg", "gt"):
+        vals = []
+        for s in seeds:
+            ch = per[s]["chamfer"].get(k)
+            cell = [v[0] for v in ch.values() if v is not None] if ch else []
+            vals.append(float(onp.mean(cell)) if cell else None)
+        if any(v is not None for v in vals):
+            rows.append([RUN_LABELS[k], "chamfer, mean over rooms (m)"] + _stats(vals))
+    for k in ("lexisg", "gt"):
+        for key, name in (("hydra_p", "room precision (Hydra)"), ("hydra_r", "room recall (Hydra)")):
+            vals = [per[s]["rooms"].get(k, {}).get(key) for s in seeds]
+            if any(v is not None for v in vals):
+                rows.append([RUN_LABELS[k], name] + _stats(vals, worst="min", nd=2))
+    md += table(["method", "metric", "mean", "std", "worst", "finished"], rows)
+
+    def claim(a: str, b: str, strict: bool) -> Optional[str]:
+        pairs = [(ate(s, a), ate(s, b)) for s in seeds]
+        pairs = [(x, y) for x, y in pairs if x is not None and y is not None]
+        if not pairs:
+            return None
+        held = sum(1 for x, y in pairs if (x < y if strict else x <= y))
+        ratio = [x / y for x, y in pairs if y > 0]
+        return (f"{held}/{len(pairs)} worlds (ATE ratio median {onp.median(ratio):.2f}, worst {max(ratio):.2f})"
+                if ratio else f"{held}/{len(pairs)} worlds")
+
+    md += ["", "End-to-end claims, per world (as measured; nothing tuned to make them hold):", ""]
+    for text, a, b, strict in (("rooms + loop closure beat the sliding window (lower ATE)", "lexisg", "sliding", True),
+                               ("rooms without loop closure beat the sliding window", "no_lc", "sliding", True),
+                               ("loop closure on is no worse than off (rooms)", "lexisg", "no_lc", False)):
+        c = claim(a, b, strict)
+        if c is not None:
+            md.append(f"- {text}: {c}")
+    merges = [sum(1 for q in per[s]["runs"]["lexisg"].result.rooms if q.merged_from)
+              for s in seeds if per[s]["runs"].get("lexisg") and per[s]["runs"]["lexisg"].result is not None]
+    if merges:
+        md.append(f"- loop-closure merges per world (LEXI-SG): mean {onp.mean(merges):.1f}, min {min(merges)}, "
+                  f"max {max(merges)}")
+    return md
+
+
 def render_markdown(args, seeds, per, command, wall) -> List[str]:
-    md = ["# LEXI-SG paper tables on synthetic data (issue 7, part 5)", "", SIMULATED_NOTE, ""]
+    md = ["# LEXI-SG paper tables on synthetic data", "", SIMULATED_NOTE, "", GROUND_TRUTH_USE, ""]
     md += [f"Command: `{command}`", "", f"Seeds: {seeds} (world, walkthrough and front-end noise of scene "
            f"*s* all use seed *s*); {args.rooms} rooms per apartment (plus a corridor when >= 4), {args.width}x{args.height} "
-           f"pinhole (90 deg), walkthrough {args.fps:g} fps with {args.revisits} revisit(s).", "",
+           f"pinhole (90 deg), textures {args.texture_size} texels, walkthrough {args.fps:g} fps with "
+           f"{args.revisits} revisit(s).", "",
            f"Harness wall time: **{wall:.1f} s** (rendering, mapping, metrics).", "", "Machine:", ""]
     md += machine_info()
     md += ["", "Scenes:", ""]
@@ -538,6 +612,7 @@ def render_markdown(args, seeds, per, command, wall) -> List[str]:
         return None if r is None or r.scores is None else float(r.scores.ate_rmse)
 
     cols = [f"seed {s}" for s in seeds] + ["avg"]
+    md += summary_markdown(seeds, per, ate)
     # Table II / III (ATE per scene)
     md += ["", "## ATE per scene (Tables II/III shape)", "",
            "Keyframe ATE RMSE (m), Sim(3) Umeyama alignment, evo's association. " + SIMULATED_NOTE, ""]
@@ -639,6 +714,7 @@ def render_markdown(args, seeds, per, command, wall) -> List[str]:
             vals = [ate(s, k) for s in seeds]
             rows.append([rb, lc] + [fmt(v) for v in vals] + [fmt(mean_or_x(vals))])
         md += table(["Room-based", "Loop closure"] + cols, rows)
+    if not args.no_ablations and not args.quick:
         md += ["", "## Ablation: batch size (Table VII shape)", "",
                "Average keyframe ATE RMSE (m); rooms mode with loop closure. " + SIMULATED_NOTE, ""]
         rows = []

@@ -105,6 +105,7 @@ from lexisg_jax.sim3 import Sim3
 from lexisg_jax.synthetic.groundtruth import CLASS_NAMES, STRUCTURE_CLASSES, GroundTruthSource
 
 __all__ = [
+    "GROUND_TRUTH_USE",
     "SimulatedCueEncoder",
     "SimulatedFrontEnd",
     "SimulatedNoise",
@@ -113,6 +114,15 @@ __all__ = [
     "SimulationRecord",
     "make_simulated_frontend",
 ]
+
+#: What the simulated front end takes from ground truth, in one sentence (for reports).
+GROUND_TRUTH_USE = (
+    "The simulated front end takes depth, camera poses and instance masks from the ground truth to simulate "
+    "reconstruction (with errors driven by each batch's own content), pair poses and segmentation with "
+    "model-like noise, and the rendered door/corridor pixel fractions for its door/corridor detector; its image "
+    "features come from the pixels, and room ids, headings and poses never enter a cue, loop-closure or merge "
+    "decision."
+)
 
 _PROBS = (
     "depth_outlier_prob", "failure_prob", "pair_failure_prob", "cue_miss_prob",
@@ -301,7 +311,8 @@ class _SimulatedModel:
 
     def describe(self) -> Dict[str, Any]:
         """Says what this is: simulated, its name and every noise level."""
-        return {"simulated": True, "name": self.name, "noise": dataclasses.asdict(self.noise)}
+        return {"simulated": True, "name": self.name, "ground_truth_use": GROUND_TRUTH_USE,
+                "noise": dataclasses.asdict(self.noise)}
 
 
 class SimulatedReconstructor(_SimulatedModel):
