@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -121,3 +122,27 @@ def test_camera_scaling_keeps_rays():
     r_small = small.rays_at(np.array([[3.0, 5.0]]))
     r_big = big.rays_at(np.array([[2 * 3 + 0.5, 2 * 5 + 0.5]]))
     assert np.allclose(r_small, r_big, atol=1e-12)
+
+
+def test_radial_distortion_and_motion_blur():
+    from lexisg_jax.synthetic.floorplan import FloorPlanConfig
+    from lexisg_jax.synthetic.sequence import SyntheticSequence
+    from lexisg_jax.synthetic.walkthrough import WalkthroughConfig, plan_walkthrough
+
+    cam = PinholeCamera(64, 48, 40.0, 40.0, 31.5, 23.5, (-0.25, 0.06, 0.001, -0.002))
+    rays = cam.pixel_rays()
+    v, u = np.mgrid[0:48, 0:64]
+    assert np.abs(cam.project(rays) - np.stack([u, v], -1)).max() < 1e-9  # distort o undistort = id
+    ideal = PinholeCamera(64, 48, 40.0, 40.0, 31.5, 23.5)
+    assert np.abs(rays - ideal.pixel_rays()).max() > 0.05  # the corners do move
+    assert cam.to_json()["distortion"] == list(cam.distortion)
+    with pytest.raises(LexisgError, match="distortion"):
+        PinholeCamera(64, 48, 40.0, 40.0, 31.5, 23.5, (0.1, 0.2, 0.3))
+    world = make_world(WorldConfig(seed=2, plan=FloorPlanConfig(n_rooms=3), texture_size=64))
+    walk = plan_walkthrough(world, WalkthroughConfig(seed=2, n_frames=60))
+    sharp = SyntheticSequence(world, walk, ideal)
+    blur = SyntheticSequence(world, walk, ideal, motion_blur=4)
+    moving = int(np.argmax(np.linalg.norm(np.diff(walk.poses_c2w[:, :3, 2], axis=0), axis=1))) + 1
+    assert np.array_equal(blur.depth(moving), sharp.depth(moving))
+    gs, gb = (cv2.Laplacian(s.rgb(moving).mean(-1).astype(np.float32), cv2.CV_32F).var() for s in (sharp, blur))
+    assert gb < gs  # averaging over the shutter removes fine detail

@@ -10,15 +10,20 @@ pixels that show a door frame or a surface of another room seen through a door (
 room joined to the camera's room only open-plan does not count: no doorway cue
 there, the paper's failure mode); ``corridor_fraction`` is the share of pixels on a
 corridor's surfaces. A cue is *in view* when its fraction reaches its threshold.
+
+Optional motion blur: ``motion_blur = n`` averages ``n`` renders over the shutter
+interval into each RGB frame (depth, instance and cues stay those of the frame's pose).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Dict, Iterator, Optional
 
 import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
 
 from ..errors import field_error
 from .camera import PinholeCamera
@@ -73,7 +78,15 @@ class SyntheticSequence:
         camera: PinholeCamera,
         thresholds: CueThresholds = CueThresholds(),
         cache_size: int = 64,
+        motion_blur: int = 1,
+        shutter: float = 0.5,
     ) -> None:
+        if int(motion_blur) < 1 or not 0.0 < shutter <= 1.0:
+            raise field_error("motion_blur", None, f"{motion_blur} samples, shutter {shutter}: need >= 1 and (0, 1]")
+        self.motion_blur = int(motion_blur)
+        """Sub-frame samples averaged into each RGB frame (1: no motion blur)."""
+        self.shutter = float(shutter)
+        """Exposure time as a fraction of the frame interval (the samples span it, ending at the frame's pose)."""
         self.world = world
         self.walkthrough = walkthrough
         self.camera = camera
@@ -105,12 +118,27 @@ class SyntheticSequence:
             self._cache.move_to_end(i)
             return self._cache[i]
         f = self.renderer.render(self.camera, self.poses_c2w[i])
+        if self.motion_blur > 1 and i > 0:
+            f = dataclasses.replace(f, rgb=self._blurred(i, f.rgb))
         self._cache[i] = f
         if len(self._cache) > self._cache_size:
             self._cache.popitem(last=False)
         if i not in self._info:
             self._info[i] = frame_cues(self.world, f, int(self.walkthrough.room_ids[i]), self.thresholds)
         return f
+
+    def _blurred(self, i: int, last: np.ndarray) -> np.ndarray:
+        """Mean of ``motion_blur`` renders at poses interpolated (slerp / lerp) over
+        the shutter interval between frames ``i - 1`` and ``i``."""
+        a, b = self.poses_c2w[i - 1], self.poses_c2w[i]
+        slerp = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([a[:3, :3], b[:3, :3]])))
+        acc = last.astype(np.float32)
+        for t in np.linspace(1.0 - self.shutter, 1.0, self.motion_blur)[:-1]:
+            T = np.eye(4)
+            T[:3, :3] = slerp([t]).as_matrix()[0]
+            T[:3, 3] = a[:3, 3] + t * (b[:3, 3] - a[:3, 3])
+            acc += self.renderer.render(self.camera, T).rgb
+        return np.clip(np.rint(acc / self.motion_blur), 0, 255).astype(np.uint8)
 
     def rgb(self, index: int) -> np.ndarray:
         return self.frame(index).rgb
