@@ -2,8 +2,10 @@
 
 One 3-room apartment (no corridor), walked with one revisit at 3 frames/s and rendered
 at 64 x 48 (about 210 frames); the hysteresis settings are scaled to that frame rate.
-The simulated front end (models/simulated.py) derives its outputs from the ground
-truth, so with its noise off the mapper must recover the trajectory exactly.
+The simulated front end (models/simulated.py) derives reconstructions from the ground
+truth, so with its noise off the mapper must recover the trajectory exactly; cue
+features come from the pixels. The claims over many worlds run on five fixed worlds
+(marked slow) and on this fixture (cheap).
 """
 
 from __future__ import annotations
@@ -66,14 +68,48 @@ def test_noise_off_recovers_trajectory_and_every_room(apartment):
     assert sum(r.objects.count for r in result.live_rooms()) > 0
 
 
-def test_default_noise_rooms_beat_sliding_window_and_loop_closure_helps(apartment):
+#: The fixed worlds of the many-world claims (the first five of the paper tables' --quick run).
+CLAIM_SEEDS = (0, 1, 2, 3, 4)
+
+
+def _quick_world_ates(seed: int):
+    """ATE RMSE of LEXI-SG, rooms without loop closure and the sliding window on one world
+    of ``benchmarks/paper_tables.py --quick`` (5 rooms + corridor, 2 fps, 64x48)."""
+    world = make_world(WorldConfig(seed=seed, plan=FloorPlanConfig(n_rooms=5), texture_size=128))
+    walk = plan_walkthrough(world, WalkthroughConfig(seed=seed, revisits=1, fps=2.0))
+    seq = SyntheticSequence(world, walk, PinholeCamera.from_fov(64, 48, 90.0), cache_size=walk.num_frames + 1)
+    images = onp.stack([seq.rgb(i) for i in range(walk.num_frames)])
+    config = MapperConfig(persistence=3, min_room_length=10, exit_persistence=2)
+    noise = SimulatedNoise(seed=seed)
+    out = {}
+    for name, cfg, sliding in (("lexisg", config, False), ("no_lc", dataclasses.replace(config, loop_closure=False), False),
+                               ("sliding", config, True)):
+        out[name] = _run((seq, walk, images), noise, cfg, objects=False, sliding=sliding)[1].ate_rmse
+    return out
+
+
+@pytest.mark.slow
+def test_end_to_end_claims_over_five_worlds():
+    """What holds over the five fixed worlds (measured, not tuned; BENCHMARKS.md has the
+    ten-world table): loop closure is no worse than none on at least four of them and
+    better in the median; LEXI-SG's worst world stays under 0.3 m while the sliding
+    window's worst is worse. Rooms beating the sliding window does NOT hold per world
+    (two of five), so it is not asserted."""
+    ates = {s: _quick_world_ates(s) for s in CLAIM_SEEDS}
+    lc_ok = sum(ates[s]["lexisg"] <= ates[s]["no_lc"] for s in CLAIM_SEEDS)
+    assert lc_ok >= 4, ates
+    med = {k: float(onp.median([ates[s][k] for s in CLAIM_SEEDS])) for k in ("lexisg", "no_lc", "sliding")}
+    assert med["lexisg"] < med["no_lc"], (med, ates)
+    worst = {k: max(ates[s][k] for s in CLAIM_SEEDS) for k in ("lexisg", "no_lc", "sliding")}
+    assert worst["lexisg"] < 0.3 and worst["lexisg"] < worst["sliding"], (worst, ates)
+
+
+def test_default_noise_loop_closure_merges_and_is_no_worse(apartment):
+    """The cheap single-world check of the claims above (the 3-room fixture)."""
     noise = SimulatedNoise(seed=SEED)
     rooms, s_rooms = _run(apartment, noise, objects=False)
     _, s_no_lc = _run(apartment, noise, dataclasses.replace(CONFIG, loop_closure=False), objects=False)
-    _, s_window = _run(apartment, noise, objects=False, sliding=True)
-    # Loop closure actually merged a revisited room in this walk.
-    assert any(r.merged_from for r in rooms.rooms)
-    assert s_rooms.ate_rmse < s_window.ate_rmse, (s_rooms.ate_rmse, s_window.ate_rmse)
+    assert any(r.merged_from for r in rooms.rooms)  # a revisited room was merged
     assert s_rooms.ate_rmse <= s_no_lc.ate_rmse, (s_rooms.ate_rmse, s_no_lc.ate_rmse)
 
 

@@ -12,12 +12,15 @@ Modules
 -------
 :mod:`.floorplan`    seeded apartments/offices: rooms along corridors, doors, open plan
 :mod:`.meshes`       walls with openings, floors, ceilings, door frames, furniture
-:mod:`.textures`     procedural per-room textures and the shading model
-:mod:`.world`        assembles the labelled scene mesh, places furniture
-:mod:`.camera`       pinhole camera (OpenCV axes, integer pixel centres, z-depth)
+:mod:`.decor`        pictures, posters, windows, rugs, clutter on tables and cabinets
+:mod:`.textures`     procedural and photographic texture catalogue, mip-mapped atlas
+:mod:`.materials`    room palettes, object materials, decor images, room lights
+:mod:`.world`        assembles the labelled scene mesh, places furniture and decor
+:mod:`.camera`       pinhole camera (OpenCV axes, integer pixel centres, z-depth, distortion)
 :mod:`.render`       Embree ray-cast RGB / z-depth / instance / class renderer
-:mod:`.walkthrough`  room tours through doors with look-arounds and revisits
-:mod:`.sequence`     lazily rendered sequence + door/corridor-in-view ground truth
+:mod:`.lighting`     room lights, soft shadows, corner occlusion, exposure, vignetting, noise
+:mod:`.walkthrough`  handheld-like room tours through doors with look-arounds and revisits
+:mod:`.sequence`     lazily rendered sequence (optional motion blur) + door/corridor cues
 :mod:`.groundtruth`  boxes, instance / frame records, the ``GroundTruthSource`` protocol
 
 Conventions: world frame x east, y north, z up (floor at z = 0), metres, radians
