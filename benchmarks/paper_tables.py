@@ -24,8 +24,11 @@ Per scene (seed ``s``: world, walkthrough and front-end noise all seeded by ``s`
 
 Usage::
 
-    .venv/bin/python benchmarks/paper_tables.py                 # default: 2 scenes
-    .venv/bin/python benchmarks/paper_tables.py --scenes 5 --rooms 5 --out /tmp/t.md
+    python benchmarks/paper_tables.py                            # default: 2 scenes
+    python benchmarks/paper_tables.py --scenes 10 --rooms 5 --quick   # the many-world run
+
+A summary section gives, per method and metric, the mean, standard deviation and worst
+case over the worlds, and how many worlds each end-to-end claim held on.
 """
 
 from __future__ import annotations
