@@ -21,6 +21,7 @@ from lexisg_jax.sim3 import Sim3
 
 H = W = 8
 FX = 6.0
+WALL_Z = 2.0  # the fake world's one wall (cameras near z = 0 look along +z)
 
 
 def _rng(tag: str, ids: Sequence[int], seed: int = 0) -> onp.random.Generator:
@@ -138,13 +139,18 @@ class FakeReconstructor:
         params = onp.asarray(params)
         params[0] = [1.0, 0, 0, 0, 0, 0, 0, 0]
         f = len(ids)
-        depth = onp.full((f, H, W), 2.0 * s)
         k_mat = onp.array([[FX, 0, W / 2], [0, FX, H / 2], [0, 0, 1.0]])
         uv = onp.stack(onp.meshgrid(onp.arange(W), onp.arange(H)), -1).reshape(-1, 2)
         rays = onp.c_[(uv - [W / 2, H / 2]) / FX, onp.ones(len(uv))]
+        # Every camera sees one world wall, the plane z = WALL_Z (consistent across frames).
+        depth = onp.zeros((f, H, W))
+        for k, i in enumerate(ids.tolist()):
+            q = self.world.poses[i]
+            R = Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()
+            depth[k] = ((WALL_Z - q[6]) / (rays @ R[2])).reshape(H, W) * s
         pts, pf = [], []
         for k in range(f):
-            cam = rays * 2.0 * s
+            cam = rays * depth[k].reshape(-1, 1)
             pts.append(onp.asarray(Sim3(jnp.asarray(params[k])).apply(jnp.asarray(cam))))
             pf.append(onp.full(len(cam), k, onp.int32))
         pts = onp.concatenate(pts)

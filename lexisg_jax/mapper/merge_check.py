@@ -11,7 +11,8 @@ their frames is reconstructed again. The merged reconstruction is accepted only 
    unit ratio) within ``merge_max_scale_spread`` (median absolute deviation over
    median);
 2. **the two visits overlap in it**: at least ``merge_min_overlap`` of the points the
-   new room's frames see (every 8th pixel of the merged depth) project into one of
+   new room's frames see (a grid of 6 or more pixels on the short side of the merged
+   depth maps) project into one of
    the old room's frames with a depth within 5 % of that frame's depth and a colour
    within 0.06 (mean absolute RGB difference, in ``[0, 1]``) of that frame's pixel.
 
@@ -75,8 +76,9 @@ def _room_agreement(room_params: onp.ndarray, merged: onp.ndarray, max_rot: floa
 
 
 def _overlap(T: onp.ndarray, depth: onp.ndarray, K: onp.ndarray, images: onp.ndarray, src: Sequence[int],
-             dst: Sequence[int], stride: int = 8) -> float:
+             dst: Sequence[int]) -> float:
     H, W = depth.shape[1:]
+    stride = max(1, min(H, W) // 6)
     v, u = onp.mgrid[0:H:stride, 0:W:stride]
     pts, cols = [], []
     for k in src:
