@@ -43,6 +43,8 @@ def demo(tmp_path_factory):
         code = main(["demo", "--out", str(out), *DEMO])
     text = buf.getvalue()
     assert code == EXIT_OK, text
+    # A copy of the dataset outside --out, for the simulated front end of later runs.
+    shutil.copytree(out / "dataset", out.parent / "source")
     return out, text
 
 
@@ -108,9 +110,10 @@ def test_run_without_ground_truth_draws_a_gravity_aligned_floor_plan(demo, tmp_p
     from lexisg_jax.mapper.evaluation import score_map
     from lexisg_jax.viz import top_down_axis
 
-    out, _ = demo
-    source = tmp_path / "source"
-    shutil.copytree(out / "dataset", source)  # the simulated front end's ground truth, outside --out
+    demo_out, _ = demo
+    out = tmp_path / "out"
+    shutil.copytree(demo_out, out)  # a previous run's outputs, to be replaced
+    source = demo_out.parent / "source"  # the simulated front end's ground truth, outside --out
     images = tmp_path / "images"
     shutil.copytree(source / "rgb", images)  # a plain image folder: no ground truth
     ghost = out / "ply" / "objects" / "object_999_000_ghost.ply"
@@ -145,8 +148,7 @@ def test_run_without_ground_truth_draws_a_gravity_aligned_floor_plan(demo, tmp_p
 
 def test_run_on_a_dataset_writes_metrics_json(demo, tmp_path, capsys):
     out, _ = demo
-    source = tmp_path / "source"
-    shutil.copytree(out / "dataset", source)
+    source = out.parent / "source"
     res = tmp_path / "res"
     assert main(["run", str(source), "--out", str(res), "--reconstructor", "simulated", "--cues", "simulated",
                  "--no-progress", "--max-frames", "60", "--no-objects"]) == EXIT_OK
