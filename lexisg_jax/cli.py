@@ -378,7 +378,10 @@ def _finish(result: Any, out: Path, dataset: Any, progress: bool, title: str) ->
     scores = None
     if dataset is not None:
         bar.set_description_str(f"finishing: {steps[0]}")
-        scores = score_dataset(result, dataset)
+        try:
+            scores = score_dataset(result, dataset)
+        except LexisgError as err:  # the map is still written; the reason is printed whole
+            sys.stderr.write(f"lexisg: scoring skipped: {err}\n")
         bar.update(1)
     bar.set_description_str("finishing: writing outputs")
     written = export_all(result, out)
@@ -472,7 +475,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         sys.stderr.write("lexisg: no room could be reconstructed\n")
         return EXIT_NO_MAP
     scores, written, figs = _finish(result, out, ds, progress, "SIMULATED front end")
-    metrics: Dict[str, Any] = {"simulated": True, "frames": n, "lexisg": scores.as_dict()}
+    metrics: Dict[str, Any] = {"simulated": True, "frames": n, "lexisg": None if scores is None else scores.as_dict()}
     lines = _summary(result, scores, injected=recon.injected)
     if args.baseline:
         base = map_sequence(seq, recon, fe.cue_encoder, None, sliding_window_config(cfg), timestamps=ds.timestamps,

@@ -16,7 +16,6 @@ import numpy as onp
 
 from ..graph import EdgeKind, RoomPoseGraph
 from ..gravity import MapUp, estimate_map_up, estimate_room_up, quat_wxyz_to_matrix
-from ..sim3 import Sim3
 from .config import MapperConfig
 from .objects import RoomObjects, apply_params, empty_room_objects
 
