@@ -31,6 +31,9 @@ Steps
    tracklet features, renormalised) and the **label** (majority by lifted pixel count;
    ties go to the alphabetically first label).
 
+Objects seen from several rooms or on several visits are fused into one at the end
+of mapping by :mod:`lexisg_jax.mapper.object_fusion` (``fuse_*`` options below).
+
 Everything here is numpy on the host: object clouds have data-dependent sizes.
 """
 
