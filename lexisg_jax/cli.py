@@ -457,6 +457,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     _print("LEXI-SG demo on a SIMULATED front end: a procedural apartment rendered by ray casting; the")
     _print("reconstructor, cue encoder and segmenter are simulations derived from ground truth with")
     _print("model-like noise (models/simulated.py), NOT learned models. Numbers below are simulated results.")
+    ground_truth_use = getattr(_simulated(), "GROUND_TRUTH_USE", None)
+    if ground_truth_use:
+        _print(f"What it takes from ground truth: {ground_truth_use}")
     world = make_world(WorldConfig(seed=args.seed, plan=FloorPlanConfig(n_rooms=args.rooms)))
     walk = plan_walkthrough(world, WalkthroughConfig(seed=args.seed, revisits=1, fps=args.fps))
     camera = PinholeCamera.from_fov(args.width, args.height, 90.0)

@@ -84,7 +84,7 @@ def test_public_api_names_resolve():
 
 def _module_imports() -> dict[str, set[str]]:
     """Every back-end module and the back-end modules it imports (at any depth of the file,
-    function-level imports included). ``from pkg import name`` counts as an import of
+    function-level imports included, type-checking-only imports not). ``from pkg import name`` counts as an import of
     ``pkg.name`` when that is a module, else of ``pkg``; a module's own ancestor packages
     are not counted (importing a submodule always runs them first)."""
     names: dict[str, Path] = {}
@@ -97,7 +97,15 @@ def _module_imports() -> dict[str, set[str]]:
     for name, path in names.items():
         package = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
         found: set[str] = set()
-        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        tree = ast.parse(path.read_text(), str(path))
+        type_only = {  # imports under ``if TYPE_CHECKING:`` never run
+            id(n) for block in ast.walk(tree)
+            if isinstance(block, ast.If) and ast.unparse(block.test).endswith("TYPE_CHECKING")
+            for n in ast.walk(block)
+        }
+        for node in ast.walk(tree):
+            if id(node) in type_only:
+                continue
             if isinstance(node, ast.ImportFrom):
                 if node.level:
                     base = ".".join(package[: len(package) - node.level + 1] + ([node.module] if node.module else []))

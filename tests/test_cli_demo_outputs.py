@@ -68,6 +68,15 @@ def test_eval_on_the_demo_outputs_prints_the_demos_numbers_exactly(demo, capsys)
     assert scores == saved  # every digit
 
 
+def test_demo_says_what_the_simulated_front_end_takes_from_ground_truth(demo):
+    from lexisg_jax.plugins import load_front_end_entry
+
+    _, text = demo
+    sentence = load_front_end_entry("simulated").GROUND_TRUTH_USE
+    assert "room ids, headings and poses never enter" in sentence
+    assert f"What it takes from ground truth: {sentence}" in text.splitlines()
+
+
 def test_noise_off_gives_one_object_per_visible_object(demo):
     from lexisg_jax.export import load_map
     from lexisg_jax.io.dataset import load_dataset
