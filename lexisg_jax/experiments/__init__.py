@@ -7,11 +7,14 @@ capacity buckets, solve and score them in one compiled call, sweep settings with
 >>> ex.sweep(scenes, noise_scale=[0.5, 1, 2]).table()            # doctest: +SKIP
 """
 
+from .learning import LearnedWeights, learn_edge_weights, scene_ate
 from .run import Knobs, Scores, build_graphs, grid, solve_and_score, sweep
 from .scenes import SceneBatch, make_scenes, scenes_from_g2o, scenes_from_graphs
+from .sharding import sharded_optimize, sharded_solve_and_score
 from .table import SweepResult, scores_table
 
 __all__ = [
-    "Knobs", "SceneBatch", "Scores", "SweepResult", "build_graphs", "grid", "make_scenes",
-    "scenes_from_g2o", "scenes_from_graphs", "scores_table", "solve_and_score", "sweep",
+    "Knobs", "LearnedWeights", "SceneBatch", "Scores", "SweepResult", "build_graphs", "grid",
+    "learn_edge_weights", "make_scenes", "scene_ate", "scenes_from_g2o", "scenes_from_graphs",
+    "scores_table", "sharded_optimize", "sharded_solve_and_score", "solve_and_score", "sweep",
 ]
