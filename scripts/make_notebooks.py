@@ -69,6 +69,14 @@ def execute(nb: nbformat.NotebookNode, cwd: Path, env: dict | None = None, timeo
     return nb
 
 
+def drop_stderr(nb: nbformat.NotebookNode) -> nbformat.NotebookNode:
+    """Remove stderr streams (progress bars, warnings) from the stored outputs."""
+    for cell in nb.cells:
+        if cell.cell_type == "code":
+            cell.outputs = [o for o in cell.get("outputs", []) if o.get("name") != "stderr"]
+    return nb
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--no-run", action="store_true", help="write without executing")
@@ -81,7 +89,7 @@ def main(argv: list[str] | None = None) -> None:
             continue
         nb = build(script)
         if not args.no_run:
-            execute(nb, NOTEBOOKS, env)
+            drop_stderr(execute(nb, NOTEBOOKS, env))
         NOTEBOOKS.mkdir(exist_ok=True)
         nbformat.write(nb, NOTEBOOKS / f"{script.stem}.ipynb")
         print("wrote", NOTEBOOKS / f"{script.stem}.ipynb", file=sys.stderr)
