@@ -13,7 +13,9 @@ mesh: the first call (compile included) and the median and minimum of ``--repeat
 calls, float64. It also checks that the scores equal the 1-device ones (max difference of
 ATE and final cost). Forced host devices share the machine's cores: on a CPU this shows the
 sharding's overhead and how XLA splits one process's threads, not the speed-up of real
-separate devices.
+separate devices. Every run sets ``--xla_cpu_multi_thread_eigen=false``: with several forced
+host devices, XLA:CPU's shared Eigen thread pool can wedge on these vmapped while loops (a
+2-device run of 64 scenes hung with every thread asleep without it).
 """
 
 from __future__ import annotations
@@ -53,10 +55,11 @@ print(json.dumps(dict(devices=len(jax.devices()), first=first, median=statistics
 
 
 def run(devices: int, args) -> dict:
-    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}", JAX_PLATFORMS="cpu",
+    flags = f"--xla_force_host_platform_device_count={devices} --xla_cpu_multi_thread_eigen=false"
+    env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu",
                PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     cmd = [sys.executable, "-c", CHILD, str(args.scenes), str(args.rooms[0]), str(args.rooms[1]), str(args.repeats)]
-    out = subprocess.run(cmd, env=env, cwd=ROOT, capture_output=True, text=True, check=True)
+    out = subprocess.run(cmd, env=env, cwd=ROOT, capture_output=True, text=True, check=True, timeout=1800)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
