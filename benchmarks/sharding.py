@@ -15,7 +15,9 @@ ATE and final cost). Forced host devices share the machine's cores: on a CPU thi
 sharding's overhead and how XLA splits one process's threads, not the speed-up of real
 separate devices. Every run sets ``--xla_cpu_multi_thread_eigen=false``: with several forced
 host devices, XLA:CPU's shared Eigen thread pool can wedge on these vmapped while loops (a
-2-device run of 64 scenes hung with every thread asleep without it).
+2-device run of 64 scenes hung with every thread asleep without it). On the 2-core
+development VM a 2-device run still hangs with the flag (in ``device_get`` of the result,
+every thread asleep), so ``--devices 1 4`` is what was measured there.
 """
 
 from __future__ import annotations
