@@ -355,3 +355,36 @@ def test_factor_solve_in_one_pass_equals_factor_then_solve(monkeypatch, segments
     got2 = jax.jit(sc.solve)(plan, fac, rhs2)
     onp.testing.assert_allclose(
         onp.asarray(got2), onp.asarray(_solve(plan, diag, hij, rhs2)), rtol=1e-10, atol=1e-12)
+
+
+def test_level_runs_of_one_padded_shape_form_one_step():
+    # Three fronts of one tree level whose cheapest split is into runs padded to
+    # (4, 16), (3, 24) and (4, 16) node blocks: the two runs of one shape must become
+    # one step. (Keyed by shape, one of them used to overwrite the other, so its
+    # supernodes were never factorised: a wrong LM step on slambook2's sphere.g2o.)
+    out = sc._split_level([3, 4, 4], [17, 16, 13], [10, 11, 12], 6)
+    shapes = [shape for shape, _ in out]
+    assert len(shapes) == len(set(shapes))
+    assert sorted(m for _, group in out for m in group) == [10, 11, 12]
+    sizes = {10: (3, 17), 11: (4, 16), 12: (4, 13)}
+    for (cmax, rmax), group in out:
+        assert all(sizes[m][0] <= cmax and sizes[m][1] <= rmax for m in group)
+
+
+def test_plan_of_a_dense_sphere_factorises_every_node():
+    # slambook2's sphere (2,500 poses, 9,799 edges; denser than sphere2500): every
+    # free node is a column of exactly one planned front.
+    from conftest import shared_file
+    from lexisg_jax.io.g2o import read_g2o
+
+    graph, _ = read_g2o(shared_file("slambook2", "ch10", "sphere.g2o"))
+    free = _free(graph)
+    _, _, _, levels, _ = sc._plan_arrays(
+        onp.asarray(graph.edges.i), onp.asarray(graph.edges.j),
+        onp.asarray(graph.edges.valid), free, 6,
+    )
+    count = onp.zeros(free.size + 1, int)
+    for _, _, _, cix, _, pad in levels.values():
+        for t in range(cix.shape[0]):
+            count[cix[t][~pad[t]]] += 1
+    assert onp.all(count[:-1][free] == 1)

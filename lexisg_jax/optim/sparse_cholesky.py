@@ -256,10 +256,12 @@ def _split_level(cols, rows, members, b: int):
                     if c3 < best[0]:
                         best = (c3, [0, x, y, m])
     bounds = best[1]
-    out = []
+    # Runs whose fronts pad to the same shape form one step: the caller keys a level's
+    # steps by shape, so two runs of one shape would otherwise overwrite each other.
+    out: dict = {}
     for a, z in zip(bounds[:-1], bounds[1:]):
-        out.append((run_cost(a, z)[1], [members[k] for k in srt[a:z]]))
-    return out
+        out.setdefault(run_cost(a, z)[1], []).extend(members[k] for k in srt[a:z])
+    return list(out.items())
 
 
 # Compile time grows with the number of distinct kernels (XLA compiles each fusion
