@@ -204,7 +204,7 @@ def test_quaternion_order_xyzw(tmp_path):
 def test_malformed_files(tmp_path, text, line, problem):
     path = _write(tmp_path, text, "bad.g2o")
     with pytest.raises(LexisgError) as info:
-        read_g2o(path)
+        read_g2o(path, information="strict")
     msg = str(info.value)
     assert msg.startswith(f"{path}:{line}: "), msg
     assert problem in msg
@@ -352,3 +352,107 @@ def test_edges_before_vertices(tmp_path):
     graph, ids = read_g2o(_write(tmp_path, E01 + V0 + V1))
     assert list(ids) == [0, 5] and int(num_edges(graph)) == 1
     assert (int(graph.edges.i[0]), int(graph.edges.j[0])) == (0, 1)
+
+
+def test_edge3_and_vertex3_read_as_gtsam_reads_them(tmp_path):
+    gtsam = pytest.importorskip("gtsam")
+    info = " ".join(str(v) for v in [11, 1, 2, 3, 4, 5, 12, 6, 7, 8, 9, 13, 10, 11, 12, 14,
+                                     13, 14, 15, 15, 16])
+    path = _write(tmp_path, "VERTEX3 0 0 0 0 0 0 0\nVERTEX3 1 1 2 3 0.1 0.2 0.3\n"
+                  f"EDGE3 0 1 1 0.5 0 -0.2 0.4 1.1 {info}\n", "e3.txt")
+    graph, ids = read_g2o(path)
+    factors, initial = gtsam.readG2o(str(path), True)
+    np.testing.assert_array_equal(ids, [0, 1])
+    np.testing.assert_allclose(np.asarray(graph.poses.as_matrix())[1],
+                               initial.atPose3(1).matrix(), atol=1e-12)
+    f = factors.at(0)
+    np.testing.assert_allclose(np.asarray(graph.edges.measured.as_matrix())[0],
+                               f.measured().matrix(), atol=1e-12)
+    si = np.asarray(graph.edges.sqrt_info)[0]
+    omega = (si.T @ si)[:6, :6]
+    np.testing.assert_allclose(omega[np.ix_(_TO_GTSAM, _TO_GTSAM)],
+                               f.noiseModel().information(), rtol=1e-12, atol=1e-9)
+
+
+def test_gtsam_sphere2500_txt_without_vertices_loads_with_composed_poses():
+    gtsam = pytest.importorskip("gtsam")
+    path = Path(gtsam.findExampleDataFile("sphere2500.txt"))
+    graph, ids = read_g2o(path)
+    factors, _ = gtsam.readG2o(str(path), True)
+    assert int(num_rooms(graph)) == 2500 and int(num_edges(graph)) == factors.size() == 4949
+    assert int(graph.anchor) == 0 and ids[0] == 0
+    # The odometry edges (k, k+1) form the spanning tree: pose k+1 = pose k * Z.
+    mats = np.asarray(graph.poses.as_matrix())
+    meas = np.asarray(graph.edges.measured.as_matrix())
+    ei, ej = np.asarray(graph.edges.i), np.asarray(graph.edges.j)
+    k = int(np.flatnonzero((ei == 10) & (ej == 11))[0])
+    np.testing.assert_allclose(mats[10] @ meas[k], mats[11], atol=1e-9)
+    np.testing.assert_allclose(mats[0], np.eye(4), atol=1e-15)
+
+
+def _indefinite_file(tmp_path):
+    """tinyGrid-sized graph: a 2 x 3 grid of poses whose odd edges store an indefinite
+    information matrix (translation-rotation coupling larger than the blocks allow)."""
+    rng = np.random.default_rng(4)
+    lines, n = [], 6
+    for v in range(n):
+        lines.append(f"VERTEX_SE3:QUAT {v} {v % 3} {v // 3} 0 0 0 0 1")
+    good = np.diag([20.0, 20, 20, 50, 50, 50])
+    bad = good.copy()
+    bad[[0, 3], [3, 0]] = 40.0  # eigenvalues 35 +- 42.7 in the (tx, rx) plane
+    iu = np.triu_indices(6)
+    edges = [(0, 1), (1, 2), (3, 4), (4, 5), (0, 3), (1, 4), (2, 5)]
+    for k, (a, b) in enumerate(edges):
+        d = np.array([(b % 3) - (a % 3), b // 3 - a // 3, 0]) + 0.05 * rng.normal(size=3)
+        q = np.concatenate([0.03 * rng.normal(size=3), [1.0]])
+        q /= np.linalg.norm(q)
+        m = bad if k % 2 else good
+        lines.append(f"EDGE_SE3:QUAT {a} {b} " + " ".join(f"{x:.9f}" for x in [*d, *q])
+                     + " " + " ".join(f"{x:g}" for x in m[iu]))
+    return _write(tmp_path, "\n".join(lines) + "\n", "indefinite.g2o")
+
+
+def test_indefinite_information_is_repaired_with_one_warning(tmp_path):
+    from lexisg_jax.io.g2o import sesync_weights
+
+    path = _indefinite_file(tmp_path)
+    with pytest.raises(LexisgError, match=r"indefinite.g2o:8: information matrix not positive"):
+        read_g2o(path, information="strict")
+    with pytest.warns(UserWarning, match="3 of 7 edges") as record:
+        graph, _ = read_g2o(path)
+    assert len(record) == 1
+    si = np.asarray(graph.edges.sqrt_info)[:7, :6, :6]
+    omega = si.transpose(0, 2, 1) @ si
+    assert np.all(np.linalg.eigvalsh(omega) > 0)
+    np.testing.assert_allclose(omega[0], np.diag([20.0, 20, 20, 50, 50, 50]), atol=1e-12)
+    # The projection keeps the eigenvectors and positive eigenvalues, raises the negative one.
+    lam, vec = np.linalg.eigh(omega[1])
+    want = np.sort([35 + np.hypot(15, 40), 20, 20, 50, 50])
+    np.testing.assert_allclose(np.sort(lam)[1:], want, rtol=1e-9)
+    assert 0 < lam.min() < 1e-3 * lam.max()
+    np.testing.assert_allclose(omega[1][[1, 2, 4, 5]][:, [1, 2, 4, 5]], np.diag([20.0, 20, 50, 50]),
+                               atol=1e-9)
+    with pytest.warns(UserWarning, match="information='isotropic'"):
+        iso, _ = read_g2o(path, information="isotropic")
+    s2 = np.asarray(iso.edges.sqrt_info)[1, :6, :6]
+    tau, kappa = sesync_weights(np.diag([20.0, 20, 20, 50, 50, 50])[None])
+    np.testing.assert_allclose([tau[0], kappa[0]], [20.0, 25.0])
+    np.testing.assert_allclose(s2.T @ s2, np.diag([20.0] * 3 + [50.0] * 3), rtol=1e-12)
+    with pytest.raises(LexisgError, match="information: expected one of"):
+        read_g2o(path, information="clip")
+
+
+def test_repaired_file_solves_to_gtsams_cost_under_the_same_repair(tmp_path):
+    gtsam = pytest.importorskip("gtsam")
+    from lexisg_jax.optim import OptimizerConfig, optimize
+
+    with pytest.warns(UserWarning):
+        graph, ids = read_g2o(_indefinite_file(tmp_path))
+    solved, info = optimize(graph, OptimizerConfig(mode="se3"))
+    repaired = tmp_path / "repaired.g2o"
+    write_g2o(repaired, graph, ids)  # the repaired information, as GTSAM will read it
+    factors, initial = gtsam.readG2o(str(repaired), True)
+    factors.add(gtsam.NonlinearEqualityPose3(0, initial.atPose3(0)))
+    result = gtsam.LevenbergMarquardtOptimizer(factors, initial).optimize()
+    assert bool(info.converged)
+    np.testing.assert_allclose(float(info.final_cost), factors.error(result), rtol=1e-6)

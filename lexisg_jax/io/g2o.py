@@ -1,4 +1,4 @@
-"""g2o 3D pose graphs: ``VERTEX_SE3:QUAT`` and ``EDGE_SE3:QUAT``.
+"""g2o 3D pose graphs: ``VERTEX_SE3:QUAT`` / ``EDGE_SE3:QUAT`` (and ``VERTEX3`` / ``EDGE3``).
 
 Records
 -------
@@ -9,8 +9,38 @@ Records
     Measurement ``Z_ij ~= T_i^-1 T_j`` and the 21 upper-triangular entries (row-major)
     of the 6x6 information in the order ``tx ty tz rx ry rz``, which is our tangent
     order ``rho, omega``; off-diagonal entries are kept.
+``VERTEX3 id x y z roll pitch yaw`` and ``EDGE3 id_i id_j x y z roll pitch yaw I_11 .. I_66``
+    The older variant GTSAM's ``sphere2500.txt`` uses, read as GTSAM reads it: the
+    rotation is ``Rz(yaw) Ry(pitch) Rx(roll)`` and the 21 information entries are the
+    upper triangle of the 6x6 information in GTSAM's tangent order (rotation first),
+    which the reader reorders to ours (translation first).
 ``FIX id [id ...]``
     The first fixed vertex becomes the anchor (otherwise the first vertex in the file).
+
+A file with edges but no vertex records (GTSAM's ``sphere2500.txt``) gets its
+initial poses by composing the measurements along a breadth-first spanning tree
+from the first vertex named by an edge, which is also the anchor; vertices then
+take slots in order of first mention.
+
+Information matrices that are not positive definite
+-----------------------------------------------------
+Some public files store such matrices. ``information=`` names what the reader does
+with them (positive-definite ones are never changed):
+
+``"project"`` (default)
+    Replace each by the nearest positive-definite matrix: the symmetric
+    eigendecomposition with every eigenvalue raised to at least ``1e-6`` times the
+    largest (the Frobenius-nearest positive semidefinite matrix, kept invertible).
+``"isotropic"``
+    Replace each by ``diag(tau I_3, 2 kappa I_3)`` with SE-Sync's weights
+    ``tau = 3 / tr(Omega_tt^-1)`` and ``kappa = 3 / (2 tr(Omega_RR^-1))`` of the file's
+    matrix (SE-Sync's ``SESync_utils.cpp``): SE-Sync reads the same weights from the
+    repaired matrix as from the original. Refused (``LexisgError``) where a weight is
+    not positive.
+``"strict"``
+    Refuse the file (``LexisgError`` naming the first such line).
+
+Either repair emits one ``UserWarning`` that counts the repaired edges.
 ``PARAMS_*``, blank lines and ``#`` comments
     Ignored. Any other record raises :class:`~lexisg_jax.errors.LexisgError`: dropping an
     edge type silently would change the problem.
@@ -42,18 +72,27 @@ from dataclasses import dataclass, field
 from os import PathLike
 from pathlib import Path
 from typing import Any, Iterator
+import warnings
 
 import numpy as onp
+from scipy.spatial.transform import Rotation
 
 from ..errors import LexisgError
 from ..graph import EdgeKind, RoomPoseGraph, make_room_graph
 
-__all__ = ["QUAT_FILE_TOL", "read_g2o", "write_g2o"]
+__all__ = ["QUAT_FILE_TOL", "INFORMATION_POLICIES", "read_g2o", "write_g2o"]
 
 QUAT_FILE_TOL = 1e-3
 """Largest ``| |q| - 1 |`` a file quaternion may have; it is then normalised."""
 
 _SCALE_TOL = 1e-12
+
+INFORMATION_POLICIES = ("project", "isotropic", "strict")
+"""Values of ``read_g2o(..., information=)``."""
+
+_PROJECT_FLOOR = 1e-6
+# GTSAM's tangent order (rotation, translation) -> ours (translation, rotation).
+_GTSAM_TO_OURS = onp.array([3, 4, 5, 0, 1, 2])
 
 
 class LineError:
@@ -123,6 +162,107 @@ def upper_to_symmetric(values: onp.ndarray, k: int) -> onp.ndarray:
     m = onp.zeros((*values.shape[:-1], k, k))
     m[..., onp.triu_indices(k)[0], onp.triu_indices(k)[1]] = values
     return m + onp.swapaxes(onp.triu(m, 1), -1, -2)
+
+
+def pose_from_xyz_rpy(values: onp.ndarray) -> onp.ndarray:
+    """``x y z roll pitch yaw`` -> ``(qw qx qy qz x y z)``, rotation ``Rz(yaw) Ry(pitch) Rx(roll)``."""
+    xyzw = Rotation.from_euler("ZYX", values[5:2:-1]).as_quat()
+    return onp.concatenate([xyzw[3:4], xyzw[:3], values[:3]])
+
+
+def _positive_definite(omega: onp.ndarray) -> onp.ndarray:
+    """``(E,)`` bool: each symmetric matrix has a Cholesky factor."""
+    ok = onp.ones(len(omega), bool)
+    for k, m in enumerate(omega):
+        try:
+            ok[k] = bool(onp.all(onp.diag(onp.linalg.cholesky(m)) > 0))
+        except onp.linalg.LinAlgError:
+            ok[k] = False
+    return ok
+
+
+def sesync_weights(omega: onp.ndarray) -> tuple[onp.ndarray, onp.ndarray]:
+    """SE-Sync's isotropic weights ``(tau, kappa)`` of ``(E, 6, 6)`` information
+    matrices in our order (translation first): ``tau = 3 / tr(Omega_tt^-1)``,
+    ``kappa = 3 / (2 tr(Omega_RR^-1))`` (``SESync_utils.cpp``)."""
+    omega = onp.asarray(omega, onp.float64)
+    tau = 3.0 / onp.trace(onp.linalg.inv(omega[:, :3, :3]), axis1=-2, axis2=-1)
+    kappa = 3.0 / (2.0 * onp.trace(onp.linalg.inv(omega[:, 3:, 3:]), axis1=-2, axis2=-1))
+    return tau, kappa
+
+
+def repair_information(
+    omega: onp.ndarray, policy: str, err: LineError, lines: list[int], path: Any
+) -> onp.ndarray:
+    """The information matrices with those that are not positive definite repaired
+    by ``policy`` (module docstring), and one warning counting them."""
+    bad = ~_positive_definite(omega)
+    if not bad.any():
+        return omega
+    if policy == "strict":
+        raise err(lines[int(onp.argmax(bad))], "information matrix not positive definite")
+    out = omega.copy()
+    sub = omega[bad]
+    if policy == "project":
+        lam, vec = onp.linalg.eigh(sub)
+        floor = _PROJECT_FLOOR * onp.max(onp.abs(lam), axis=-1, keepdims=True)
+        lam = onp.maximum(lam, floor)
+        out[bad] = onp.einsum("eij,ej,ekj->eik", vec, lam, vec)
+    else:
+        with onp.errstate(all="ignore"):
+            tau, kappa = sesync_weights(sub)
+        nonpos = ~((tau > 0) & (kappa > 0) & onp.isfinite(tau) & onp.isfinite(kappa))
+        if nonpos.any():
+            k = int(onp.flatnonzero(bad)[int(onp.argmax(nonpos))])
+            raise err(lines[k], "information matrix gives a non-positive SE-Sync weight "
+                                "(use information='project')")
+        iso = onp.zeros_like(sub)
+        iso[:, [0, 1, 2], [0, 1, 2]] = tau[:, None]
+        iso[:, [3, 4, 5], [3, 4, 5]] = 2.0 * kappa[:, None]
+        out[bad] = iso
+    warnings.warn(
+        f"{path}: {int(bad.sum())} of {len(omega)} edges have an information matrix that "
+        f"is not positive definite; repaired by information={policy!r}",
+        UserWarning,
+        stacklevel=3,
+    )
+    return out
+
+
+def spanning_tree_poses(n: int, ei, ej, measured: onp.ndarray, root: int) -> onp.ndarray:
+    """``(n, 7)`` ``(qw qx qy qz x y z)`` poses composed from ``root`` (identity) along a
+    breadth-first spanning tree of the edges; nodes it does not reach get the identity."""
+    from collections import deque
+
+    adj: list[list[tuple[int, int, bool]]] = [[] for _ in range(n)]
+    for k, (a, b) in enumerate(zip(ei, ej)):
+        adj[a].append((b, k, True))
+        adj[b].append((a, k, False))
+    rot = onp.tile(onp.eye(3), (n, 1, 1))
+    pos = onp.zeros((n, 3))
+    seen = onp.zeros(n, bool)
+    seen[root] = True
+    queue = deque([root])
+    mats = Rotation.from_quat(measured[:, [1, 2, 3, 0]]).as_matrix() if len(measured) else []
+    while queue:
+        u = queue.popleft()
+        for v, k, forward in adj[u]:
+            if seen[v]:
+                continue
+            r, t = mats[k], measured[k, 4:7]
+            if forward:  # T_v = T_u Z
+                rot[v], pos[v] = rot[u] @ r, pos[u] + rot[u] @ t
+            else:  # T_v = T_u Z^-1
+                rot[v], pos[v] = rot[u] @ r.T, pos[u] - rot[u] @ r.T @ t
+            seen[v] = True
+            queue.append(v)
+    return onp.concatenate([_matrix_quat(rot), pos], axis=1)
+
+
+def _matrix_quat(r: onp.ndarray) -> onp.ndarray:
+    """``(n, 3, 3)`` rotations -> ``(n, 4)`` unit ``wxyz``."""
+    xyzw = Rotation.from_matrix(r).as_quat()
+    return onp.concatenate([xyzw[:, 3:4], xyzw[:, :3]], axis=1)
 
 
 def upper_cholesky(omega: onp.ndarray, err: LineError, lines: list[int]) -> onp.ndarray:
@@ -195,8 +335,13 @@ def read_g2o(
     path: str | PathLike[str],
     node_capacity: int | None = None,
     edge_capacity: int | None = None,
+    *,
+    information: str = "project",
 ) -> tuple[RoomPoseGraph, onp.ndarray]:
     """Read a g2o 3D pose graph (see the module docstring).
+
+    ``information`` is the policy for information matrices that are not positive
+    definite: ``"project"`` (default), ``"isotropic"`` or ``"strict"`` (module docstring).
 
     Returns
     -------
@@ -212,32 +357,47 @@ def read_g2o(
         non-finite value, duplicate vertex id, edge to an unknown vertex or to itself,
         non-unit quaternion, information not positive definite, unknown record).
     """
+    if information not in INFORMATION_POLICIES:
+        raise LexisgError(
+            f"information: expected one of {', '.join(map(repr, INFORMATION_POLICIES))}, "
+            f"got {information!r}"
+        )
     err = LineError(path)
     p = _Parsed()
+    gtsam_order: list[bool] = []  # per edge: information in GTSAM's order (EDGE3)
     for line, tok in iter_records(path):
         tag = tok[0]
-        if tag == "VERTEX_SE3:QUAT":
-            if len(tok) != 9:
-                raise err(line, f"VERTEX_SE3:QUAT needs 8 values, got {len(tok) - 1}")
+        if tag in ("VERTEX_SE3:QUAT", "VERTEX3"):
+            want = 9 if tag == "VERTEX_SE3:QUAT" else 8
+            if len(tok) != want:
+                raise err(line, f"{tag} needs {want - 1} values, got {len(tok) - 1}")
             vid = parse_int(tok[1], err, line, "vertex id")
             if vid in p.id_line:
                 raise err(line, f"duplicate vertex id {vid} (first on line {p.id_line[vid]})")
             p.id_line[vid] = line
             p.ids.append(vid)
-            p.poses.append(pose_from_xyz_xyzw(parse_floats(tok[2:], err, line, "pose"), err, line))
-        elif tag == "EDGE_SE3:QUAT":
-            if len(tok) != 31:
-                raise err(line, f"EDGE_SE3:QUAT needs 30 values, got {len(tok) - 1}")
+            values = parse_floats(tok[2:], err, line, "pose")
+            p.poses.append(
+                pose_from_xyz_xyzw(values, err, line) if want == 9 else pose_from_xyz_rpy(values)
+            )
+        elif tag in ("EDGE_SE3:QUAT", "EDGE3"):
+            quat = tag == "EDGE_SE3:QUAT"
+            want = 31 if quat else 30
+            if len(tok) != want:
+                raise err(line, f"{tag} needs {want - 1} values, got {len(tok) - 1}")
             a = parse_int(tok[1], err, line, "vertex id")
             b = parse_int(tok[2], err, line, "vertex id")
             if a == b:
                 raise err(line, f"edge joins vertex {a} to itself")
             p.edge_ids.append((a, b))
             p.edge_lines.append(line)
+            nm = want - 21
+            values = parse_floats(tok[3:nm], err, line, "measurement")
             p.measured.append(
-                pose_from_xyz_xyzw(parse_floats(tok[3:10], err, line, "measurement"), err, line)
+                pose_from_xyz_xyzw(values, err, line) if quat else pose_from_xyz_rpy(values)
             )
-            p.info.append(parse_floats(tok[10:], err, line, "information"))
+            p.info.append(parse_floats(tok[nm:], err, line, "information"))
+            gtsam_order.append(not quat)
         elif tag == "FIX":
             if len(tok) < 2:
                 raise err(line, "FIX needs at least one vertex id")
@@ -247,6 +407,13 @@ def read_g2o(
         else:
             raise err(line, f"unsupported record {tag!r}")
 
+    composed = not p.ids and bool(p.edge_ids)
+    if composed:  # edges only: vertices in order of first mention, poses composed below
+        for a, b in p.edge_ids:
+            for v in (a, b):
+                if v not in p.id_line:
+                    p.id_line[v] = -1
+                    p.ids.append(v)
     if not p.ids:
         raise LexisgError(f"{path}: no VERTEX_SE3:QUAT record")
     slot = {vid: k for k, vid in enumerate(p.ids)}
@@ -268,12 +435,23 @@ def read_g2o(
     sqrt_info = onp.broadcast_to(onp.eye(7), (e, 7, 7)).copy()
     if e:
         omega = upper_to_symmetric(onp.stack(p.info), 6)
+        swap = onp.asarray(gtsam_order)
+        if swap.any():
+            perm = _GTSAM_TO_OURS
+            omega[swap] = omega[swap][:, perm][:, :, perm]
+        omega = repair_information(omega, information, err, p.edge_lines, path)
         sqrt_info[:, :6, :6] = upper_cholesky(omega, err, p.edge_lines)
-    poses = onp.zeros((len(p.ids), 8))
-    poses[:, :7] = onp.stack(p.poses)
     measured = onp.zeros((e, 8))
     if e:
         measured[:, :7] = onp.stack(p.measured)
+    poses = onp.zeros((len(p.ids), 8))
+    if composed:
+        poses[:, :7] = spanning_tree_poses(
+            len(p.ids), [slot[a] for a, _ in p.edge_ids], [slot[b] for _, b in p.edge_ids],
+            measured, anchor,
+        )
+    else:
+        poses[:, :7] = onp.stack(p.poses)
     graph = make_room_graph(
         poses,
         [slot[a] for a, _ in p.edge_ids],
