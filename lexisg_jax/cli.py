@@ -423,6 +423,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_optimize(args: argparse.Namespace) -> int:
+    import jax
+
     from .optim import OptimizerConfig, cost, optimize
 
     src = Path(args.input)
@@ -458,7 +460,7 @@ def cmd_optimize(args: argparse.Namespace) -> int:
                              max_iterations=args.max_iterations)
     before = float(cost(graph, config))
     t0 = time.perf_counter()
-    solved, info = optimize(graph, config)
+    solved, info = jax.block_until_ready(optimize(graph, config))  # time to the answer
     seconds = time.perf_counter() - t0
     after = float(cost(solved, config))
     write(args.output, solved, ids) if ids is not None else write(args.output, solved)
