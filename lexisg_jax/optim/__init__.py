@@ -6,6 +6,8 @@
 
 from .api import batch_plan, cost, optimize, sparse_plan
 from .config import OptimizeInfo, OptimizerConfig
+from .initialisation import chordal_params, spanning_tree_params
 from .levenberg_marquardt import ManifoldLevenbergMarquardt
 
-__all__ = ["ManifoldLevenbergMarquardt", "OptimizeInfo", "OptimizerConfig", "cost", "optimize", "sparse_plan", "batch_plan"]
+__all__ = ["ManifoldLevenbergMarquardt", "OptimizeInfo", "OptimizerConfig", "cost", "optimize", "sparse_plan", "batch_plan",
+           "chordal_params", "spanning_tree_params"]

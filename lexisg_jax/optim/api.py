@@ -47,11 +47,11 @@ def _is_batched(graph: RoomPoseGraph) -> bool:
     return graph.poses.wxyz_xyz_logs.ndim == 3
 
 
-def _solve_one_impl(config: OptimizerConfig, graph: RoomPoseGraph, plan):
-    return solve_differentiable(config, graph, plan)
+def _solve_one_impl(config: OptimizerConfig, graph: RoomPoseGraph, plan, init_plan=None):
+    return solve_differentiable(config, graph, plan, False, init_plan)
 
 
-def _solve_batch_impl(config: OptimizerConfig, graph: RoomPoseGraph, plan):
+def _solve_batch_impl(config: OptimizerConfig, graph: RoomPoseGraph, plan, init_plan=None):
     # A BatchPlan covers the whole stack and stays unbatched; a stacked SparsePlan
     # is mapped with the graphs.
     axes = None if isinstance(plan, BatchPlan) else 0
@@ -257,7 +257,13 @@ def optimize(
             f"{n} slots of {block_size(config)} dof"
         )
     classic = plan is not None and plan.num_steps > _CLASSIC_EMITTER_STEPS
-    params, info = _SOLVERS[batched, classic](config, graph, plan)
+    init_plan = None
+    if config.init == "chordal" and not batched and plan is not None and not is_traced(
+        *_structure_arrays(graph)
+    ):  # the start's 3x3-block solves are sparse too
+        init_plan = _cached(_structure_key(graph, 3), lambda: plan_sparse(graph, 3))
+    args = (config, graph, plan) if init_plan is None else (config, graph, plan, init_plan)
+    params, info = _SOLVERS[batched, classic](*args)
     solved = RoomPoseGraph(
         poses=Sim3(params), node_mask=graph.node_mask, anchor=graph.anchor, edges=graph.edges
     )

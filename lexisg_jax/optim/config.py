@@ -74,6 +74,12 @@ class OptimizerConfig:
         ``D = diag(J^T W J)`` if true, else ``D = I`` (GTSAM's default).
     min_model_fidelity
         Accept a step when actual / predicted decrease exceeds this (GTSAM 1e-3).
+    init
+        Start of LM: ``"odometry"`` (the graph's poses), ``"chordal"`` (chordal
+        relaxation of the rotations, then linear translations and log-scales) or
+        ``"spanning_tree"`` (measurements composed from the anchor); see
+        :mod:`~lexisg_jax.optim.initialisation`. Gradients are implicit at the
+        optimum and do not depend on the start.
     """
 
     max_iterations: int = 100
@@ -96,6 +102,7 @@ class OptimizerConfig:
     lambda_min: float = 0.0
     diagonal_damping: bool = False
     min_model_fidelity: float = 1e-3
+    init: str = "odometry"
 
     def __post_init__(self) -> None:
         from ..errors import LexisgError
@@ -119,6 +126,11 @@ class OptimizerConfig:
             )
         if not self.robust_scale > 0:
             raise LexisgError("config.robust_scale: must be positive")
+        if self.init not in ("odometry", "chordal", "spanning_tree"):
+            raise LexisgError(
+                "config.init: expected 'odometry', 'chordal' or 'spanning_tree', got "
+                f"{self.init!r}"
+            )
         if self.max_iterations < 1:
             raise LexisgError("config.max_iterations: must be at least 1")
 

@@ -116,7 +116,8 @@ def _zero_cotangent(x):
 
 @partial(jax.custom_vjp, nondiff_argnums=(0, 3))
 def solve_differentiable(
-    config: OptimizerConfig, graph: RoomPoseGraph, plan=None, vmapped: bool = False
+    config: OptimizerConfig, graph: RoomPoseGraph, plan=None, vmapped: bool = False,
+    init_plan=None,
 ) -> tuple[jax.Array, OptimizeInfo]:
     """``run_lm`` with an implicit-function-theorem VJP; returns ``(params, info)``.
 
@@ -124,18 +125,20 @@ def solve_differentiable(
     :class:`~lexisg_jax.optim.sparse_cholesky.BatchPlan` under ``vmap`` over its
     graphs, or ``None``) selects sparse Cholesky for the forward steps and the
     backward solve;
-    ``vmapped``: the caller maps it over a batch (see :func:`run_lm`).
+    ``vmapped``: the caller maps it over a batch (see :func:`run_lm`); ``init_plan``:
+    the 3x3-block plan of the start's linear solves. The start gets no gradient: the
+    VJP is that of the optimum, whichever start reached it.
     """
-    return run_lm(graph, config, plan, vmapped)
+    return run_lm(graph, config, plan, vmapped, init_plan)
 
 
-def _fwd(config, graph, plan, vmapped):
-    params, info = run_lm(graph, config, plan, vmapped)
-    return (params, info), (params, graph, plan)
+def _fwd(config, graph, plan, vmapped, init_plan):
+    params, info = run_lm(graph, config, plan, vmapped, init_plan)
+    return (params, info), (params, graph, plan, init_plan)
 
 
 def _bwd(config, vmapped, res, cts):
-    params_star, graph, plan = res
+    params_star, graph, plan, init_plan = res
     ct_params = cts[0]
     nb = block_size(config)
     free = free_nodes(graph)
@@ -185,7 +188,8 @@ def _bwd(config, vmapped, res, cts):
             valid=_zero_cotangent(ed.valid),
         ),
     )
-    return ct_graph, jax.tree_util.tree_map(_zero_cotangent, plan)
+    return (ct_graph, jax.tree_util.tree_map(_zero_cotangent, plan),
+            jax.tree_util.tree_map(_zero_cotangent, init_plan))
 
 
 solve_differentiable.defvjp(_fwd, _bwd)

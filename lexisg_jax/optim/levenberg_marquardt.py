@@ -35,6 +35,7 @@ from .config import OptimizeInfo, OptimizerConfig, block_size
 from .linear_solvers import solve_cg, solve_dense, solve_sparse
 from .sparse_cholesky import BatchPlan, SparsePlan
 from .normal_equations import BlockSystem, build_system, damping_diagonal, matvec
+from .initialisation import initial_params
 from .residuals import edge_residuals, linearize, retract
 
 __all__ = ["ManifoldLevenbergMarquardt", "LMState", "free_nodes", "run_lm"]
@@ -260,6 +261,7 @@ def run_lm(
     config: OptimizerConfig,
     plan: SparsePlan | BatchPlan | None = None,
     vmapped: bool = False,
+    init_plan: SparsePlan | None = None,
 ) -> tuple[jax.Array, OptimizeInfo]:
     """Run the solver through ``optimistix.least_squares`` (traceable, never raises).
 
@@ -271,6 +273,9 @@ def run_lm(
     plan): the caller maps this over a batch, so ``init`` linearises (see
     :attr:`ManifoldLevenbergMarquardt.linearise_in_first_step`).
 
+    LM starts from ``config.init`` (:mod:`initialisation`; ``init_plan``: a sparse plan
+    of the structure with 3x3 blocks for its linear solves, else dense).
+
     Returns the solved ``(N, 8)`` parameters (padded rows as given) and the info.
     """
     solver = ManifoldLevenbergMarquardt(
@@ -280,7 +285,7 @@ def run_lm(
         # A batch plan means a vmap too (and under vmap the cond would broadcast it).
         linearise_in_first_step=not (vmapped or isinstance(plan, BatchPlan)),
     )
-    y0 = sanitize(graph)
+    y0 = initial_params(graph, config.init, config.mode, init_plan)
     nb = 6 if config.mode == "se3" else 7
     sol = optx.least_squares(
         lambda y, a: edge_residuals(y, a[0], nb),
