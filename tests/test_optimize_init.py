@@ -77,3 +77,12 @@ def test_gradients_through_a_chordal_start_equal_those_from_odometry(graphs):
 def test_unknown_init_is_refused():
     with pytest.raises(LexisgError, match="config.init"):
         OptimizerConfig(init="random")
+
+
+def test_chordal_start_by_sparse_cholesky_equals_the_dense_one():
+    from lexisg_jax.optim.sparse_cholesky import plan_sparse
+
+    g = random_room_graph(40, seed=2, loop_closure_fraction=0.4).graph
+    dense = np.asarray(chordal_params(g, "sim3"))
+    sparse = np.asarray(chordal_params(g, "sim3", plan_sparse(g, 3)))
+    np.testing.assert_allclose(sparse, dense, atol=1e-10)
