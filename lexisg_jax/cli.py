@@ -195,6 +195,8 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--robust", choices=("none", "huber", "cauchy"), default="none")
     o.add_argument("--robust-scale", type=float, default=1.0)
     o.add_argument("--max-iterations", type=_positive_int, default=100)
+    o.add_argument("--init", choices=("odometry", "chordal", "spanning_tree"), default="odometry",
+                   help="start of the solve: the file's poses, chordal relaxation, or spanning tree")
     return p
 
 
@@ -618,6 +620,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_optimize(args: argparse.Namespace) -> int:
+    import jax
+
     from .optim import OptimizerConfig, cost, optimize
 
     src = Path(args.input)
@@ -650,14 +654,14 @@ def cmd_optimize(args: argparse.Namespace) -> int:
     parsed = read(src)
     graph, ids = (parsed[0], parsed[1]) if isinstance(parsed, tuple) else (parsed.graph, getattr(parsed, "ids", None))
     config = OptimizerConfig(mode=mode, robust_loss=robust, robust_scale=args.robust_scale,
-                             max_iterations=args.max_iterations)
+                             max_iterations=args.max_iterations, init=args.init)
     before = float(cost(graph, config))
     t0 = time.perf_counter()
-    solved, info = optimize(graph, config)
+    solved, info = jax.block_until_ready(optimize(graph, config))  # time to the answer
     seconds = time.perf_counter() - t0
     after = float(cost(solved, config))
     write(args.output, solved, ids) if ids is not None else write(args.output, solved)
-    _print(f"{src.name}: {mode.upper()} graph, cost before {before:.6g}, after {after:.6g} "
+    _print(f"{src.name}: {mode.upper()} graph, cost before {before:.6g}, after {after:.10g} "
            f"({int(info.iterations)} iterations, {'converged' if bool(info.converged) else 'not converged'}, {seconds:.2f} s)")
     _print(f"wrote {args.output}")
     return EXIT_OK
