@@ -8,10 +8,12 @@ capacity buckets, solve and score them in one compiled call, sweep settings with
 """
 
 from .learning import LearnedWeights, learn_edge_weights, scene_ate
-from .run import Knobs, Scores, build_graphs, grid, solve_and_score, sweep
-from .scenes import SceneBatch, make_scenes, scenes_from_g2o, scenes_from_graphs
+from .graphs import Knobs, build_graphs
+from .run import Scores, grid, solve_and_score
+from .scene_batch import SceneBatch
+from .scenes import make_scenes, scenes_from_g2o, scenes_from_graphs
 from .sharding import sharded_optimize, sharded_solve_and_score
-from .table import SweepResult, scores_table
+from .table import SweepResult, scores_table, sweep
 
 __all__ = [
     "Knobs", "LearnedWeights", "SceneBatch", "Scores", "SweepResult", "build_graphs", "grid",

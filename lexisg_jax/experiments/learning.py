@@ -16,7 +16,6 @@ not unrolled). Gradient steps are taken with an optax optimiser (Adam by default
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import partial
 
 import jax
 import jax_dataclasses as jdc
@@ -28,8 +27,8 @@ from ..graph import RoomPoseGraph
 from ..metrics.ate import ate
 from ..optim import OptimizerConfig, optimize
 from ..sim3 import Sim3
-from .run import build_graphs
-from .scenes import SceneBatch
+from .graphs import build_graphs
+from .scene_batch import SceneBatch
 
 __all__ = ["KINDS", "GROUPS", "LearnedWeights", "ate_loss", "learn_edge_weights", "scene_ate", "weighted"]
 

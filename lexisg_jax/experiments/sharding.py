@@ -31,8 +31,9 @@ from ..errors import LexisgError
 from ..graph import RoomPoseGraph
 from ..optim import OptimizeInfo, OptimizerConfig, optimize
 from ..optim.api import _validate
-from .run import Knobs, Scores, _prepare, _score
-from .scenes import SceneBatch
+from .graphs import Knobs
+from .run import Scores, _prepare, _score
+from .scene_batch import SceneBatch
 
 __all__ = ["scene_mesh", "shard_scenes", "sharded_optimize", "sharded_solve_and_score"]
 

@@ -6,9 +6,11 @@ from dataclasses import dataclass, fields
 
 import numpy as onp
 
-from .run import Scores
+from ..optim import OptimizerConfig
+from .run import Scores, _prepare, _sweep_jit, grid
+from .scene_batch import SceneBatch
 
-__all__ = ["SweepResult", "scores_table"]
+__all__ = ["SweepResult", "scores_table", "sweep"]
 
 _METRICS = [f.name for f in fields(Scores)]
 _HYSTERESIS = ("detected_changes", "true_changes", "boundary_precision", "boundary_recall")
@@ -72,3 +74,19 @@ class SweepResult:
         cols[f"{metric}_worst"] = v.min(axis=1) if metric in _HIGHER_BETTER else v.max(axis=1)
         cols["converged"] = onp.asarray(self.scores.converged).mean(axis=1)
         return _frame(cols)
+
+
+def sweep(
+    scenes: SceneBatch,
+    config: OptimizerConfig | None = None,
+    *,
+    tolerance: int = 10,
+    **axes,
+):
+    """Solve and score every scene at every point of ``grid(**axes)`` in one compiled,
+    vmapped call; returns :class:`~lexisg_jax.experiments.table.SweepResult` (arrays
+    ``(G, S)`` and ``.table()``)."""
+    knobs, points = grid(**axes)
+    config = _prepare(scenes, knobs, config)
+    scores = _sweep_jit(scenes, knobs, config, int(tolerance))
+    return SweepResult(scores=scores, settings=points, seeds=onp.asarray(scenes.seeds))
