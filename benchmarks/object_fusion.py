@@ -19,7 +19,7 @@ encoder, after the ATE alignment.
 Usage::
 
     python benchmarks/object_fusion.py                        # 10 worlds, noise off and default
-    python benchmarks/object_fusion.py --worlds 3 --noise zero --out /tmp/fusion.md
+    python benchmarks/object_fusion.py --worlds 3 --noise zero --out fusion.md
 """
 
 from __future__ import annotations
