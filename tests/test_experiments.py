@@ -81,6 +81,7 @@ def test_sweep_point_is_the_config_solve_and_its_ate(scenes, swept):
     onp.testing.assert_array_equal(swept.scores.final_cost[k], swept.scores.final_cost[point[2.0][(2.0, 0.7)]])
 
 
+@pytest.mark.slow
 def test_fusion_sweep_rejects_outliers():
     scenes = ex.make_scenes(4, (4, 5), seed=1, outlier_fraction=0.3, progress=False)
     result = ex.sweep(scenes, fusion={"outlier_cutoff": [4.93, 1e6], "huber_k": [1e6]})

@@ -49,6 +49,7 @@ def test_gradient_matches_central_differences(train):
     assert onp.all(grad[2] == 0.0)  # no odometry edges: no gradient
 
 
+@pytest.mark.slow
 def test_learned_weights_lower_held_out_ate(train):
     test = ex.make_scenes(8, (5, 7), seed=500, loop_closure_noise=4.0, loop_closure_fraction=0.5,
                           progress=False)

@@ -29,7 +29,15 @@ def test_every_notebook_is_an_example_script():
     assert len(scripts) >= 5
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+#: Executed in the default run (CI); the others are heavier and run with ``-m slow``.
+CI_NOTEBOOKS = ("quickstart_optimize",)
+
+
+@pytest.mark.parametrize(
+    "path",
+    [p if p.stem in CI_NOTEBOOKS else pytest.param(p, marks=pytest.mark.slow) for p in NOTEBOOKS],
+    ids=[p.stem for p in NOTEBOOKS],
+)
 def test_notebook_matches_script_and_runs(path: Path, tmp_path: Path):
     nb = nbformat.read(path, as_version=4)
     expected = make_notebooks.script_cells((ROOT / "examples" / f"{path.stem}.py").read_text())
