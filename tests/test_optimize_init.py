@@ -55,6 +55,7 @@ def test_spanning_tree_start_satisfies_the_tree_edges_exactly(graphs):
     assert float(info.final_cost) == pytest.approx(float(ref.final_cost), rel=1e-7)
 
 
+@pytest.mark.slow
 def test_gradients_through_a_chordal_start_equal_those_from_odometry(graphs):
     g, _ = graphs
 
@@ -79,6 +80,7 @@ def test_unknown_init_is_refused():
         OptimizerConfig(init="random")
 
 
+@pytest.mark.slow
 def test_chordal_start_by_sparse_cholesky_equals_the_dense_one():
     from lexisg_jax.optim.sparse_cholesky import plan_sparse
 
