@@ -44,7 +44,7 @@ class MapperConfig:
         ``loop_closure`` on/off, ``tau_s`` (cosine similarity of an image pair),
         ``tau_r`` (pairs above ``tau_s`` needed), ``loop_exclude_recent`` (the last
         rooms, which share a boundary with the new one, are never candidates).
-        Verification (:mod:`lexisg_jax.mapper.merge_check`): the merged
+        Verification (:mod:`lexisg_jax.merge_check`): the merged
         reconstruction must agree with each room (``merge_max_rotation`` degrees
         between relative rotations, ``merge_max_scale_spread`` of the distance
         ratios) and the new room's points must overlap the old room's frames

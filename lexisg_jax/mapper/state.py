@@ -203,6 +203,8 @@ class MapResult:
     timing: Timing
     optimizer_log: List[Dict[str, float]]
     object_feature_dim: int = 0
+    merge_rejections: List[Tuple[int, int, str]] = dataclasses.field(default_factory=list)
+    """``(old room, new room, reason)`` of every loop-closure candidate that verification rejected."""
     saved_up: Optional[onp.ndarray] = dataclasses.field(default=None, repr=False)
     """``(3,)`` up read back by ``load_map`` (None: estimated from the rooms on demand)."""
 

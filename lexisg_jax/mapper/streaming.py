@@ -23,15 +23,16 @@ jitted call does both). On a trigger the open segment is finalised:
    overlap frames): the median over pixels of ``depth_i / depth_j``. Without shared
    frames (a bridge over a failed room) the model's own scale is kept.
    The new node's initial pose is the previous room's pose composed with the edge.
-4. **Loop closure** (III.E, rooms mode): the room's image features are compared with
-   every stored room's (cosine similarity); a candidate has more than ``tau_r`` pairs
-   above ``tau_s``. The union of both image sets is reconstructed again; every edge
-   must agree with both rooms and show the two visits overlapping
-   (:mod:`lexisg_jax.mapper.merge_check`), and every edge of either room is
-   re-estimated against the merged room from its stored pairs; the merge is
-   accepted only if all that holds, and then both nodes are replaced by the merged
-   one and their edges by verified loop-closure edges. Rejections are listed in
-   ``StreamingMapper.merge_rejections``.
+4. **Loop closure** (III.E, rooms mode): the room's image features go into the padded
+   :class:`~lexisg_jax.loop_closure.RoomDatabase` and one jitted
+   :func:`~lexisg_jax.loop_closure.detect_loop_closure` finds the stored room with more
+   than ``tau_r`` image pairs above cosine ``tau_s`` (the room itself and the last
+   ``loop_exclude_recent`` rooms excluded). :func:`lexisg_jax.loop_merge.merge_loop_closure`
+   reconstructs the union of both image sets again, verifies it geometrically
+   (:mod:`lexisg_jax.merge_check`) and re-estimates every edge of either room against
+   it from the edges' stored pairs; only if all that holds are both nodes replaced by
+   the merged one and their edges by loop-closure edges. Rejections (with the reason)
+   are listed in ``StreamingMapper.merge_rejections`` and ``MapResult.merge_rejections``.
 5. **Objects** (III.F) for the finalised room (:mod:`lexisg_jax.mapper.objects`).
 6. **Global optimisation** (III.G) of the room pose graph after each room and at the
    end (:func:`lexisg_jax.optim.optimize`).
@@ -54,7 +55,6 @@ from __future__ import annotations
 
 import time
 from contextlib import contextmanager
-from functools import partial
 from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple
 
 import jax
@@ -64,15 +64,15 @@ from jax import numpy as jnp
 
 from ..cues import CuePrompts, cue_scores, encode_cue_prompts
 from ..errors import LexisgError, field_error
-from ..graph import (
-    EdgeKind,
-    RoomPoseGraph,
-    add_edge,
-    add_room,
-    empty_room_graph,
-    merge_rooms,
-    reserve,
+from ..graph import EdgeKind, RoomPoseGraph, add_edge, add_room, capacity_bucket, empty_room_graph, reserve
+from ..loop_closure import (
+    LoopClosureParams,
+    RoomDatabase,
+    database_add,
+    detect_loop_closure,
+    empty_room_database,
 )
+from ..loop_merge import NEW_ROOM, MergeResult, merge_loop_closure
 from ..hysteresis import HysteresisState, hysteresis_params, hysteresis_step, initial_hysteresis_state
 from ..optim import OptimizerConfig, optimize
 from ..protocols import (
@@ -83,18 +83,16 @@ from ..protocols import (
     RoomReconstruction,
 )
 from ..room_batches import subsample_segment
+from ..room_edges import IDENTITY_PARAMS as _IDENTITY
+from ..room_edges import fuse_stored_pairs, scale_ratio
 from ..sim3 import Sim3
-from ..transition_edges import EdgeFusionParams, estimate_transition_edge
+from ..transition_edges import EdgeFusionParams
 from .config import MapperConfig
-from .merge_check import merge_disagreement
 from .object_fusion import fuse_map_objects
 from .objects import empty_room_objects, lift_objects, voxel_downsample
 from .state import EdgeRecord, FrameLog, MapResult, RoomRecord, RoomStatus, Timing, compose_params
 
 __all__ = ["StreamingMapper"]
-
-_IDENTITY = onp.array([1.0, 0, 0, 0, 0, 0, 0, 0])
-
 
 @jax.jit
 def _cue_step(
@@ -134,11 +132,6 @@ def _cue_step(
 
 
 _subsample = jax.jit(subsample_segment, static_argnames=("max_size",))
-
-
-@jax.jit
-def _edge_core(poses_i, poses_j, p_idx, q_idx, pairs, params):
-    return estimate_transition_edge(poses_i, poses_j, p_idx, q_idx, pairs, params)
 
 
 class _Segment:
@@ -194,16 +187,6 @@ def _host(x: Any, dtype: Any = None) -> onp.ndarray:
     records kept in the map must not pin buffers, or memory grows with every record.
     """
     return onp.array(x, dtype=dtype, copy=True)
-
-
-def _depth_ratio(d_a: onp.ndarray, d_b: onp.ndarray) -> Optional[float]:
-    """Median of ``d_a / d_b`` over pixels valid in both, or None."""
-    if d_a.shape != d_b.shape:
-        return None
-    ok = onp.isfinite(d_a) & onp.isfinite(d_b) & (d_a > 0) & (d_b > 0)
-    if ok.sum() < 10:
-        return None
-    return float(onp.median(d_a[ok] / d_b[ok]))
 
 
 class StreamingMapper:
@@ -287,6 +270,13 @@ class StreamingMapper:
         self._merge_recon: Optional[RoomReconstruction] = None
         self.merge_rejections: List[Tuple[int, int, str]] = []
         """(old room, new room, reason) of every proposed merge that verification rejected."""
+        self._database: Optional[RoomDatabase] = None  # loop-closure features of the live rooms
+        self._detect = jax.jit(detect_loop_closure)
+        self._loop_params = LoopClosureParams(
+            tau_s=config.tau_s, tau_r=config.tau_r, max_batch=2 * config.max_batch,
+            keep_boundary=max(config.overlap, config.pair_frames), max_pairs=self._max_pairs(),
+            max_rotation=config.merge_max_rotation, max_scale_spread=config.merge_max_scale_spread,
+            min_overlap=config.merge_min_overlap, fusion=self._fusion)
         self._solved_edges = 0  # edges covered by the last optimisation
 
     # --- timing helpers ------------------------------------------------------------
@@ -412,6 +402,7 @@ class StreamingMapper:
             timing=self.timing,
             optimizer_log=self.optimizer_log,
             object_feature_dim=self._object_dim(),
+            merge_rejections=list(self.merge_rejections),
         )
 
     def _object_dim(self) -> int:
@@ -521,7 +512,7 @@ class StreamingMapper:
         self._gap = False
         self._prev_live = record.id
         target = record
-        if self.config.loop_closure and self.config.mode == "rooms" and record.features is not None:
+        if self.config.loop_closure and self.config.mode == "rooms" and self._store_features(record):
             merged = self._try_loop_closure(record)
             if merged is not None:
                 target = merged
@@ -574,52 +565,14 @@ class StreamingMapper:
         """Most boundary pairs fused into one edge (four revisits' worth)."""
         return 4 * self.config.pair_frames ** 2
 
-    def _scale_ratio(self, a: RoomRecord, b: RoomRecord, depth_a: Optional[Dict[int, onp.ndarray]] = None,
-                     depth_b: Optional[Dict[int, onp.ndarray]] = None) -> Optional[float]:
+    def _scale_ratio(self, a: RoomRecord, b: RoomRecord) -> Optional[float]:
         """Units of room ``a`` per unit of room ``b``, from depth on shared frames."""
-        da = a.boundary_depth if depth_a is None else depth_a
-        db = b.boundary_depth if depth_b is None else depth_b
-        ratios = [r for f in sorted(set(da) & set(db)) if (r := _depth_ratio(da[f], db[f])) is not None]
-        return float(onp.median(ratios)) if ratios else None
+        return scale_ratio(a.boundary_depth, b.boundary_depth)
 
     def _fuse(self, a: RoomRecord, b: RoomRecord, p_ids: onp.ndarray, q_ids: onp.ndarray,
               t_pq: onp.ndarray, valid: onp.ndarray, ratio: Optional[float]):
-        m = self._max_pairs()
-        if p_ids.size < m:  # pad to one fixed pair count (one compiled fusion)
-            extra = m - p_ids.size
-            p_ids = onp.concatenate([p_ids, onp.full(extra, -1, p_ids.dtype)])
-            q_ids = onp.concatenate([q_ids, onp.full(extra, -1, q_ids.dtype)])
-            t_pq = onp.concatenate([t_pq, onp.tile(_IDENTITY, (extra, 1))])
-            valid = onp.concatenate([valid, onp.zeros(extra, bool)])
-        ia = {int(f): k for k, f in enumerate(a.frame_ids)}
-        ib = {int(f): k for k, f in enumerate(b.frame_ids)}
-        present = onp.asarray([int(p) in ia and int(q) in ib for p, q in zip(p_ids, q_ids)], bool)
-        valid = valid & present
-        if not valid.any():
-            return None
-        p_idx = onp.asarray([ia.get(int(p), 0) for p in p_ids], onp.int32)
-        q_idx = onp.asarray([ib.get(int(q), 0) for q in q_ids], onp.int32)
-        t = t_pq.copy()
-        if ratio is not None:
-            t[:, 7] = onp.log(ratio)
-        cap = 2 * self.config.max_batch
-        pad = lambda x: onp.concatenate([x, onp.tile(_IDENTITY, (cap - x.shape[0], 1))])  # noqa: E731
-        pairs = PairEstimate(
-            T_pq=Sim3(jnp.asarray(t)),
-            confidence=jnp.ones(t.shape[0]),
-            valid=jnp.asarray(valid),
-        )
-        fused = _edge_core(
-            Sim3(jnp.asarray(pad(a.local_poses))),
-            Sim3(jnp.asarray(pad(b.local_poses))),
-            jnp.asarray(p_idx),
-            jnp.asarray(q_idx),
-            pairs,
-            self._fusion,
-        )
-        if not bool(fused.valid):
-            return None
-        return fused
+        return fuse_stored_pairs(a.frame_ids, a.local_poses, b.frame_ids, b.local_poses, p_ids, q_ids, t_pq,
+                                 valid, ratio, self._max_pairs(), 2 * self.config.max_batch, self._fusion)
 
     def _estimate_edge(self, a: RoomRecord, b: RoomRecord, recon_b: Any, kind: int,
                        bridge: bool) -> EdgeRecord:
@@ -653,138 +606,72 @@ class StreamingMapper:
                               jnp.asarray(edge.sqrt_info), edge.kind)
         self.edges.append(edge)
 
-    # --- loop closure ----------------------------------------------------------------------
-    def _loop_candidate(self, record: RoomRecord) -> Optional[RoomRecord]:
-        cfg = self.config
-        exclude = {record.id}
-        # The rooms just before this one share its boundary: not revisits.
-        recent = [r.id for r in self.rooms if r.id < record.id and r.live]
-        exclude.update(recent[-cfg.loop_exclude_recent:] if cfg.loop_exclude_recent else [])
-        f_new = record.features / onp.maximum(onp.linalg.norm(record.features, axis=1, keepdims=True), 1e-12)
-        best, best_count = None, cfg.tau_r
-        for room in self.rooms:
-            if not room.live or room.id in exclude or room.features is None:
-                continue
-            f_old = room.features / onp.maximum(onp.linalg.norm(room.features, axis=1, keepdims=True), 1e-12)
-            count = int((f_new @ f_old.T > cfg.tau_s).sum())
-            if count > best_count:
-                best, best_count = room, count
-        return best
+    # --- loop closure (lexisg_jax.loop_closure, lexisg_jax.loop_merge) ------------------
+    def _store_features(self, record: RoomRecord) -> bool:
+        """Add a live room to the loop-closure database; False if its features are unusable."""
+        if record.features is None:
+            return False
+        if self._database is None:
+            self._database = empty_room_database(
+                8, capacity_bucket(2 * self.config.max_batch), record.features.shape[1], onp.float64)
+        try:
+            self._database = database_add(self._database, record.node, record.features, record.frame_ids)
+        except LexisgError as err:
+            self.merge_rejections.append((record.id, record.id, f"no loop closure: {err}"))
+            return False
+        return True
 
-    def _merged_batch(self, old: RoomRecord, new: RoomRecord) -> onp.ndarray:
-        """Positions into ``concat(old, new)`` of the merged batch (boundary frames kept)."""
+    def _loop_candidate(self, record: RoomRecord) -> Optional[RoomRecord]:
+        """The stored room ``record`` revisits (:func:`~lexisg_jax.loop_closure.detect_loop_closure`),
+        or None. The room itself and the last ``loop_exclude_recent`` live rooms before it
+        (they share its boundary) are excluded."""
         cfg = self.config
-        ids = onp.concatenate([old.frame_ids, new.frame_ids])
-        order = onp.argsort(ids, kind="stable")
-        _, first = onp.unique(ids[order], return_index=True)
-        uniq = order[first]  # positions of unique ids, ascending id
-        cap = 2 * cfg.max_batch
-        if uniq.size <= cap:
-            return uniq
-        nb = max(cfg.overlap, cfg.pair_frames)
-        required = set()
-        for rec, off in ((old, 0), (new, old.frame_ids.size)):
-            f = rec.frame_ids.size
-            required.update(off + k for k in list(range(min(nb, f))) + list(range(max(f - nb, 0), f)))
-        req_ids = {int(ids[k]) for k in required}
-        # Frames of the stored boundary pairs of every edge of either room: the merge is
-        # verified by re-fusing those pairs, so they must stay in the merged batch.
-        for e in self.edges:
-            if e.live and e.a in (old.id, new.id):
-                req_ids.update(int(f) for f in e.p_ids)
-            if e.live and e.b in (old.id, new.id):
-                req_ids.update(int(f) for f in e.q_ids)
-        req = [k for k in uniq if int(ids[k]) in req_ids]
-        rest = [k for k in uniq if int(ids[k]) not in req_ids]
-        slots = max(cap - len(req), 0)
-        pick = [rest[int(i)] for i in onp.linspace(0, len(rest) - 1, slots).round().astype(int)] if slots and rest else []
-        chosen = onp.asarray(sorted(set(req) | set(pick), key=lambda k: ids[k]))
-        return chosen
+        db = self._database
+        recent = [r for r in self.rooms if r.id < record.id and r.live]
+        excluded = {record.node} | {r.node for r in (recent[-cfg.loop_exclude_recent:] if cfg.loop_exclude_recent else [])}
+        n = db.image_mask.shape[1]
+        query = onp.zeros((n, db.dim))
+        query[: record.features.shape[0]] = record.features
+        cand = self._detect(db, jnp.asarray(query), jnp.arange(n) < record.features.shape[0],
+                            jnp.asarray(onp.isin(onp.asarray(db.node), list(excluded))),
+                            cfg.tau_s, cfg.tau_r)
+        if not bool(cand.found):
+            return None
+        node = int(cand.node)
+        return next(r for r in self.rooms if r.live and r.node == node)
 
     def _try_loop_closure(self, new: RoomRecord) -> Optional[RoomRecord]:
+        """Merge ``new`` with the room it revisits, if verification holds
+        (:func:`~lexisg_jax.loop_merge.merge_loop_closure`); the merged record or None."""
         old = self._loop_candidate(new)
         if old is None:
             return None
-        pos = self._merged_batch(old, new)
-        ids_all = onp.concatenate([old.frame_ids, new.frame_ids])
-        imgs_all = onp.concatenate([old.images, new.images])
-        feats_all = onp.concatenate([old.features, new.features])
-        ids = ids_all[pos]
-        cand = RoomRecord(
-            id=len(self.rooms), frame_ids=ids,
-            segment=(min(old.segment[0], new.segment[0]), max(old.segment[1], new.segment[1])),
-            features=feats_all[pos], images=imgs_all[pos], merged_from=(old.id, new.id),
-        )
-        recon, reason = self._reconstruct(cand.images, ids)
-        if recon is None:
-            self.merge_rejections.append((old.id, new.id, f"reconstruction failed: {reason}"))
-            return None
-        cfg = self.config
-        why = merge_disagreement(
-            ids, _host(recon.poses.wxyz_xyz_logs, onp.float64), _host(recon.depth, onp.float64),
-            _host(recon.intrinsics, onp.float64), cand.images, old.frame_ids, old.local_poses, new.frame_ids, new.local_poses,
-            cfg.merge_max_rotation, cfg.merge_max_scale_spread, cfg.merge_min_overlap)
-        if why is not None:
-            self.merge_rejections.append((old.id, new.id, why))
+        live_edges = [e for e in self.edges if e.live]
+        res: MergeResult = merge_loop_closure(
+            self.graph, self._database, old, new, {r.id: r for r in self.rooms if r.live}, live_edges,
+            self._reconstruct, self._loop_params)
+        if not res.accepted:
+            self.merge_rejections.append((old.id, new.id, res.reason))
             return None  # verification failed: graph unchanged
-        self._fill_record(cand, recon)
-        depth = onp.asarray(recon.depth)
-        all_depth = {int(f): depth[k] for k, f in enumerate(ids)}
-        cand.boundary_depth = {f: d.astype(onp.float32) for f, d in all_depth.items()
-                               if f in old.boundary_depth or f in new.boundary_depth}
-        # Re-estimate every edge of either room against the candidate (verification).
-        affected = [e for e in self.edges if e.live and (e.a in (old.id, new.id) or e.b in (old.id, new.id))]
-        new_edges: List[EdgeRecord] = []
-        # Edges to the same neighbour in the same direction are fused into one edge
-        # from all their stored pairs (the newest ``max_pairs``), so parallel edges do
-        # not pile up over many revisits.
-        groups: Dict[Tuple[int, bool], List[EdgeRecord]] = {}
-        for e in affected:
-            other = e.b if e.a in (old.id, new.id) else e.a
-            if other in (old.id, new.id):
-                continue  # an edge between the two merged rooms disappears
-            groups.setdefault((other, e.a == other), []).append(e)
-        cap = self._max_pairs()
-        for (other, into_cand), group in groups.items():
-            k = self.rooms[other]
-            if into_cand:  # k -> cand
-                a, b, da, db = k, cand, None, all_depth
-            else:  # cand -> k
-                a, b, da, db = cand, k, all_depth, None
-            # copies, so the edge owns exactly its last `cap` pairs (a slice would keep
-            # the whole concatenation alive)
-            p_ids = onp.concatenate([e.p_ids for e in group])[-cap:].copy()
-            q_ids = onp.concatenate([e.q_ids for e in group])[-cap:].copy()
-            t_pq = onp.concatenate([e.T_pq for e in group])[-cap:].copy()
-            valid = onp.concatenate([e.pair_valid for e in group])[-cap:].copy()
-            ratio = self._scale_ratio(a, b, da, db)
-            fused = self._fuse(a, b, p_ids, q_ids, t_pq, valid, ratio)
-            if fused is None:
-                self.merge_rejections.append((old.id, new.id, f"edge to room {other} could not be re-estimated"))
-                return None  # verification failed: graph unchanged
-            src = ", ".join(f"{e.a}->{e.b}" for e in group)
-            new_edges.append(EdgeRecord(
-                a.id, b.id, EdgeKind.LOOP_CLOSURE,
-                _host(fused.measured.wxyz_xyz_logs, onp.float64),
-                _host(fused.sqrt_info, onp.float64),
-                p_ids, q_ids, t_pq, valid, inliers=int(fused.inlier_count),
-                note=f"re-estimated from edge(s) {src} after merging rooms {old.id} and {new.id}",
-            ))
-        # Accepted: the candidate's frame 0 is the old room's frame 0 (earliest id).
-        ratio = self._scale_ratio(old, cand, None, all_depth) or 1.0
-        if int(ids[0]) != int(old.frame_ids[0]):
-            return None  # the merged room must be anchored at the older room's anchor
-        rel = onp.array([1.0, 0, 0, 0, 0, 0, 0, onp.log(ratio)])
-        pose = compose_params(self.room_pose(old), rel)
-        self.graph, node = merge_rooms(self.graph, old.node, new.node, Sim3(jnp.asarray(pose)))
-        cand.node = int(node)
+        pos = res.positions
+        cand = RoomRecord(
+            id=len(self.rooms), frame_ids=onp.concatenate([old.frame_ids, new.frame_ids])[pos],
+            segment=(min(old.segment[0], new.segment[0]), max(old.segment[1], new.segment[1])),
+            features=onp.concatenate([old.features, new.features])[pos],
+            images=onp.concatenate([old.images, new.images])[pos], merged_from=(old.id, new.id),
+        )
+        self._fill_record(cand, res.reconstruction)
+        cand.boundary_depth = res.boundary_depth
+        cand.node = res.node
+        self.graph, self._database = res.graph, res.database
         self.rooms.append(cand)
-        for e in affected:
-            # Superseded: keep the fused measurement and its provenance, drop the pair data
-            # (only live edges are ever re-estimated).
-            e.live = False
-            e.p_ids, e.q_ids = e.p_ids[:0].copy(), e.q_ids[:0].copy()
-            e.T_pq, e.pair_valid = e.T_pq[:0].copy(), e.pair_valid[:0].copy()
+        for e in live_edges:
+            if e.a in (old.id, new.id) or e.b in (old.id, new.id):
+                # Superseded: keep the fused measurement and its provenance, drop the pair data
+                # (only live edges are ever re-estimated).
+                e.live = False
+                e.p_ids, e.q_ids = e.p_ids[:0].copy(), e.q_ids[:0].copy()
+                e.T_pq, e.pair_valid = e.T_pq[:0].copy(), e.pair_valid[:0].copy()
         for rec in (old, new):
             rec.status = RoomStatus.MERGED
             rec.merged_into = cand.id
@@ -796,10 +683,13 @@ class StreamingMapper:
             rec.colors = onp.zeros((0, 3))
             rec.boundary_depth = {}
             rec.objects = empty_room_objects()
-        self._merge_recon = recon
-        self.graph = reserve(self.graph, extra_edges=len(new_edges))
-        for e in new_edges:
-            self._add_edge_record(e)
+        for m in res.edges:
+            src = ", ".join(f"{a}->{b}" for a, b in m.sources)
+            self.edges.append(EdgeRecord(
+                cand.id if m.a == NEW_ROOM else m.a, cand.id if m.b == NEW_ROOM else m.b, EdgeKind.LOOP_CLOSURE,
+                m.measured, m.sqrt_info, m.p_ids, m.q_ids, m.T_pq, m.pair_valid, inliers=m.inliers,
+                note=f"re-estimated from edge(s) {src} after merging rooms {old.id} and {new.id}"))
+        self._merge_recon = res.reconstruction
         self._prev_live = cand.id
         return cand
 

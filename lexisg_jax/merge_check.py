@@ -1,8 +1,9 @@
 """Geometric verification of a loop-closure merge (numpy, outside jit).
 
 A merge of rooms ``old`` and ``new`` is proposed when their image features match
-(:meth:`~lexisg_jax.mapper.streaming.StreamingMapper._loop_candidate`); the union of
-their frames is reconstructed again. The merged reconstruction is accepted only if
+(:func:`lexisg_jax.loop_closure.detect_loop_closure`); the union of their frames is
+reconstructed again (:func:`lexisg_jax.loop_merge.merge_loop_closure`). The merged
+reconstruction is accepted only if
 
 1. **it agrees with each room**: for the frames it shares with a room, the relative
    rotations between consecutive shared frames differ by at most
