@@ -204,6 +204,36 @@ class FailingReconstructor:
         return self.base.relative_pose(images_p, images_q)
 
 
+class UnregisteringReconstructor:
+    """Wraps a reconstructor: frames for which ``unregistered(batch ids, frame id)`` holds
+    come back as an image front-end marks a frame it could not register: NaN pose,
+    zero depth, zero confidence, and no points."""
+
+    def __init__(self, base: FakeReconstructor, unregistered) -> None:
+        self.base = base
+        self.unregistered = unregistered
+
+    def reconstruct(self, images, frame_ids) -> RoomReconstruction:
+        rec = self.base.reconstruct(images, frame_ids)
+        ids = onp.asarray(frame_ids).tolist()
+        bad = onp.asarray([bool(self.unregistered(ids, i)) for i in ids])
+        if not bad.any():
+            return rec
+        p = onp.array(rec.poses.wxyz_xyz_logs)
+        p[bad] = onp.nan
+        depth, conf = onp.array(rec.depth), onp.array(rec.confidence)
+        depth[bad] = 0.0
+        conf[bad] = 0.0
+        keep = ~bad[onp.asarray(rec.point_frame)]
+        return RoomReconstruction(**{
+            **rec.__dict__, "poses": Sim3(jnp.asarray(p)), "depth": jnp.asarray(depth),
+            "confidence": jnp.asarray(conf), "points": rec.points[keep], "point_colors": rec.point_colors[keep],
+            "point_frame": rec.point_frame[keep], "point_confidence": rec.point_confidence[keep]})
+
+    def relative_pose(self, images_p, images_q) -> PairEstimate:
+        return self.base.relative_pose(images_p, images_q)
+
+
 class FakeSegmenter:
     """One object per room: the centre 2 x 2 pixels, label ``box<room>``."""
 

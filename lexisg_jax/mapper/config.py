@@ -54,9 +54,12 @@ class MapperConfig:
     Optimisation (III.G)
         ``optimize_every_room`` (after each finalised room) and always at the end.
     Failures
-        ``gap_sigma``: when a room fails, its neighbours are bridged by pairs
-        across the gap; if that also fails a weak identity edge with this standard
-        deviation (metres, radians, log-scale alike) keeps the graph connected.
+        ``min_registered_frames``: frames the reconstruction leaves unregistered
+        (non-finite pose; a front-end marks them so, with zero depth and confidence)
+        are dropped from the room; the room fails only when fewer than this many
+        frames are registered. ``gap_sigma``: when a room fails, its neighbours
+        are bridged by pairs across the gap; if that also fails a weak identity edge
+        with this standard deviation (metres, radians, log-scale alike) keeps the graph connected.
     Graph
         ``node_capacity`` room slots (edges: twice that) allocated up front, so the
         optimiser compiles once for maps up to that size (it grows by doubling).
@@ -94,6 +97,7 @@ class MapperConfig:
     lift_objects: bool = True
     objects: ObjectConfig = ObjectConfig()
     optimize_every_room: bool = True
+    min_registered_frames: int = 3
     gap_sigma: float = 10.0
     room_voxel: float = 0.05
     max_room_points: int = 200_000
@@ -131,5 +135,7 @@ class MapperConfig:
                 raise field_error(name, None, f"{getattr(self, name)} must be positive")
         if int(self.exit_persistence) < 1:
             raise field_error("exit_persistence", None, f"{self.exit_persistence} must be >= 1")
+        if int(self.min_registered_frames) < 1:
+            raise field_error("min_registered_frames", None, f"{self.min_registered_frames} must be >= 1")
         if int(self.min_room_length) < 1:
             raise field_error("min_room_length", None, "must be >= 1")

@@ -68,6 +68,9 @@ class RoomRecord:
     """``(F, H, W, 3)`` uint8 batch images (kept for merges and boundary pairs)."""
     boundary_depth: Dict[int, onp.ndarray] = dataclasses.field(default_factory=dict)
     """Depth maps of the boundary frames (stream id -> ``(H, W)``), for scale ratios."""
+    unregistered: onp.ndarray = dataclasses.field(default_factory=lambda: onp.zeros(0, onp.int64))
+    """Stream ids of batch frames the reconstruction left unregistered (non-finite pose):
+    dropped from the room (no keyframe pose, points or pairs)."""
     merged_from: Tuple[int, ...] = ()
     merged_into: int = -1
     closed: bool = True

@@ -90,6 +90,7 @@ from ..transition_edges import EdgeFusionParams
 from .config import MapperConfig
 from .object_fusion import fuse_map_objects
 from .objects import empty_room_objects, lift_objects, voxel_downsample
+from .registered import registered_frames, registered_subset
 from .state import EdgeRecord, FrameLog, MapResult, RoomRecord, RoomStatus, Timing, compose_params
 
 __all__ = ["StreamingMapper"]
@@ -447,7 +448,12 @@ class StreamingMapper:
         self._segment_index += 1
         self._finalise_room(record)
 
-    def _reconstruct(self, images: onp.ndarray, ids: onp.ndarray) -> Tuple[Optional[RoomReconstruction], str]:
+    def _reconstruct(self, images: onp.ndarray, ids: onp.ndarray, partial: bool = False
+                     ) -> Tuple[Optional[RoomReconstruction], str]:
+        """The model's reconstruction of a batch, or ``(None, why)``. With ``partial``,
+        frames it left unregistered (non-finite pose) are dropped
+        (:mod:`lexisg_jax.mapper.registered`): the result then holds only the registered
+        frames, at least ``min_registered_frames`` of them."""
         try:
             with self._front_end():
                 recon = self.reconstructor.reconstruct(jnp.asarray(images), jnp.asarray(ids, jnp.int32))
@@ -457,6 +463,14 @@ class StreamingMapper:
             return None, f"reconstructor returned {type(recon).__name__}, not a RoomReconstruction"
         if not onp.array_equal(onp.asarray(recon.frame_ids), ids):
             return None, "reconstructor returned other frame_ids than it was given"
+        if partial and not recon.is_finite():
+            keep = registered_frames(recon)
+            need = self.config.min_registered_frames
+            if keep.sum() < need:
+                return None, (f"non-finite reconstruction: {int(keep.sum())} of {keep.size} frames registered "
+                              f"(finite pose), at least {need} needed")
+            if not keep.all():
+                recon = registered_subset(recon, keep)
         if not recon.is_finite():
             try:
                 recon.check_finite()
@@ -487,7 +501,15 @@ class StreamingMapper:
 
     def _finalise_room(self, record: RoomRecord) -> None:
         self.rooms.append(record)
-        recon, reason = self._reconstruct(record.images, record.frame_ids)
+        recon, reason = self._reconstruct(record.images, record.frame_ids, partial=True)
+        if recon is not None and recon.num_frames < record.frame_ids.size:
+            # Unregistered frames: no keyframe pose, no points, no pairs, no loop-closure features.
+            keep = onp.isin(record.frame_ids, onp.asarray(recon.frame_ids))
+            record.unregistered = record.frame_ids[~keep].copy()
+            record.frame_ids = record.frame_ids[keep].copy()
+            record.images = record.images[keep].copy()
+            if record.features is not None:
+                record.features = record.features[keep].copy()
         if recon is None:
             record.status = RoomStatus.FAILED
             record.reason = reason
