@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
-import types
-
 import numpy as onp
+from jax import numpy as jnp
 from scipy.spatial.transform import Rotation
 
+from lexisg_jax.graph import add_room, empty_room_graph
 from lexisg_jax.mapper.config import MapperConfig
 from lexisg_jax.mapper.object_fusion import fuse_map_objects, object_overlap
 from lexisg_jax.mapper.objects import ObjectConfig, ObjectEntry, apply_params, pack_objects
 from lexisg_jax.mapper.state import MapResult, RoomRecord, Timing
+from lexisg_jax.sim3 import Sim3
 
 RNG = onp.random.default_rng(3)
 
@@ -41,7 +42,9 @@ def _map(rooms):
                                   points=apply_params(pose, cloud, inverse=True), colors=onp.zeros((len(cloud), 3)),
                                   objects=pack_objects(entries, 4)))
         poses.append(pose)
-    graph = types.SimpleNamespace(poses=types.SimpleNamespace(wxyz_xyz_logs=onp.asarray(poses)))
+    graph = empty_room_graph(8, 8)
+    for pose in poses:
+        graph, _ = add_room(graph, Sim3(jnp.asarray(pose)))
     return MapResult(config=MapperConfig(), graph=graph, rooms=records, edges=[], log={}, timing=Timing(),
                      optimizer_log=[], object_feature_dim=4)
 

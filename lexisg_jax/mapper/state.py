@@ -10,14 +10,18 @@ rewrites them.
 from __future__ import annotations
 
 import dataclasses
-from typing import Dict, List, Optional, Tuple
+from typing import TYPE_CHECKING, Dict, List, Optional, Tuple
 
 import numpy as onp
 
 from ..graph import EdgeKind, RoomPoseGraph
 from ..gravity import MapUp, estimate_map_up, estimate_room_up, quat_wxyz_to_matrix
 from .config import MapperConfig
-from .objects import RoomObjects, apply_params, empty_room_objects
+from .objects import RoomObjects, empty_room_objects
+
+if TYPE_CHECKING:
+    from ..scene_graph import LabelTable, SceneGraph
+    from .map_state import MapKeyframes
 
 __all__ = [
     "EdgeRecord",
@@ -217,6 +221,60 @@ class MapResult:
                 f"{len(self.live_edges())} live edges, {len(self.log.get('frame_id', ()))} frames, "
                 f"mode={self.config.mode!r})")
 
+    # --- the scene graph pytree --------------------------------------------------------
+    @property
+    def scene_graph(self) -> "SceneGraph":
+        """The map as a :class:`~lexisg_jax.scene_graph.SceneGraph`: the room pose graph
+        (live rooms as Sim(3) nodes, their edges), each room's frame range and cloud and
+        its objects, room frames, capacity buckets (:func:`~lexisg_jax.mapper.map_state.map_scene_graph`).
+        Built from the records on first use and cached until the rooms or poses change;
+        object label strings are in :attr:`labels`."""
+        return self._scene()[0]
+
+    @property
+    def labels(self) -> "LabelTable":
+        """Label strings of :attr:`scene_graph`'s object label ids."""
+        return self._scene()[1]
+
+    def _scene(self) -> Tuple["SceneGraph", "LabelTable"]:
+        return self._cached_scene()[0]
+
+    def _cached_scene(self):
+        """``((scene graph, labels), world views)``, rebuilt when a live room, its cloud or
+        objects (compared by identity) or the graph change."""
+        from ..scene_graph import object_points_world, room_points_world
+        from .map_state import map_scene_graph
+
+        live = self.live_rooms()
+        key = (tuple(r.id for r in live), onp.asarray(self.graph.poses.wxyz_xyz_logs).tobytes(),
+               onp.asarray(self.graph.edges.valid).tobytes(), self.object_feature_dim)
+        parts = tuple((r.points, r.objects) for r in live)
+        cached = self.__dict__.get("_scene_graph")
+        if (cached is None or cached[0] != key or len(cached[1]) != len(parts)
+                or any(x is not y for p, q in zip(cached[1], parts) for x, y in zip(p, q))):
+            sg, labels = map_scene_graph(self)
+            pts, owner = room_points_world(sg)
+            opts, oowner = object_points_world(sg)
+            mask, parent = onp.asarray(sg.objects.mask), onp.asarray(sg.objects.room)
+            index = {}
+            for r in live:
+                for k, i in enumerate(onp.flatnonzero(mask & (parent == r.node)).tolist()):
+                    index[(r.node, k)] = i
+            world = (onp.asarray(pts, onp.float64), onp.asarray(owner), onp.asarray(opts, onp.float64),
+                     onp.asarray(oowner), index)
+            cached = (key, parts, (sg, labels), world)
+            self.__dict__["_scene_graph"] = cached
+        return cached[2], cached[3]
+
+    def keyframe_rows(self, capacity: Optional[int] = None) -> Tuple[onp.ndarray, "MapKeyframes"]:
+        """``(stream ids, keyframes)`` as a pytree of ``(node, camera-to-room pose)`` rows
+        (:func:`~lexisg_jax.mapper.map_state.map_keyframes`): with
+        :func:`~lexisg_jax.mapper.map_state.keyframe_positions` the keyframe positions are a
+        jittable function of :attr:`scene_graph`'s room poses."""
+        from .map_state import map_keyframes
+
+        return map_keyframes(self, capacity)
+
     # --- gravity ---------------------------------------------------------------------
     def gravity(self) -> Optional[MapUp]:
         """The up estimate of every live room and of the map (:mod:`lexisg_jax.gravity`),
@@ -261,25 +319,25 @@ class MapResult:
     def keyframes(self) -> Tuple[onp.ndarray, onp.ndarray, onp.ndarray]:
         """``(ids (K,), timestamps (K,), poses (K, 8))``: camera-to-world poses of every
         batch frame of a live room, in stream order; a frame in two rooms (the overlap)
-        takes its pose from the earlier room."""
+        takes its pose from the earlier room. Computed from :attr:`scene_graph`'s room
+        poses (:func:`~lexisg_jax.mapper.map_state.keyframe_poses`)."""
+        from .map_state import keyframe_poses
+
         stamps = dict(zip(self.log["frame_id"].tolist(), self.log["timestamp"].tolist()))
-        best: Dict[int, Tuple[int, onp.ndarray]] = {}
-        for room in self.live_rooms():
-            world = compose_params(self.room_pose(room)[None], room.local_poses)
-            first = int(room.segment[0])
-            for fid, pose in zip(room.frame_ids.tolist(), world):
-                if fid not in best or first < best[fid][0]:
-                    best[fid] = (first, pose)
-        ids = onp.asarray(sorted(best), onp.int64)
-        poses = onp.asarray([best[i][1] for i in ids.tolist()]).reshape(-1, 8)
+        ids, rows = self.keyframe_rows()
+        poses = onp.asarray(keyframe_poses(self.scene_graph.rooms, rows).wxyz_xyz_logs, onp.float64)[: ids.size]
         ts = onp.asarray([stamps.get(i, float(i)) for i in ids.tolist()], onp.float64)
-        return ids, ts, poses
+        return ids, ts, poses.reshape(-1, 8)
 
     def room_points_world(self, room: RoomRecord) -> onp.ndarray:
-        return _apply(self.room_pose(room), room.points)
+        """``(P, 3)`` a live room's cloud in the world frame (from :attr:`scene_graph`)."""
+        pts, owner = self._cached_scene()[1][:2]
+        return pts[owner == room.node]
 
     def object_points_world(self, room: RoomRecord, k: int) -> onp.ndarray:
-        return _apply(self.room_pose(room), room.objects.object_points(k))
+        """``(P, 3)`` object ``k`` of a live room in the world frame (from :attr:`scene_graph`)."""
+        _, _, pts, owner, index = self._cached_scene()[1]
+        return pts[owner == index[(room.node, k)]]
 
     def object_pose_world(self, room: RoomRecord, k: int) -> onp.ndarray:
         return compose_params(self.room_pose(room), room.objects.poses[k])
@@ -320,8 +378,3 @@ class MapResult:
             room = self.rooms[room.merged_into]
         return room.id if room.live else -1
 
-
-def _apply(params: onp.ndarray, points: onp.ndarray) -> onp.ndarray:
-    if points.shape[0] == 0:
-        return points.reshape(0, 3)
-    return apply_params(params, points)
