@@ -1,16 +1,15 @@
-# %% [markdown]
-# # Mapped scenes as pytrees: gradients and vmap
-#
-# Three small apartments (SIMULATED front end, `models/simulated.py`: outputs derived from
-# ground truth with model-like noise, not learned models) are mapped by LEXI-SG. Each map's
-# `scene_graph` is a `SceneGraph` pytree; its keyframes are `(room node, camera-to-room pose)`
-# rows, so the ATE is a jittable function of the room graph. We differentiate one scene's ATE
-# with respect to every edge measurement (through `optimize`'s implicit gradient) and solve and
-# score all three scenes in one `jax.vmap`, stacked in one capacity bucket.
-#
-#     python examples/map_grad_vmap.py      # LEXISG_EXAMPLE_SIZE=small for a quick run
+"""Mapped scenes as pytrees: gradients and vmap.
 
-# %%
+Three small apartments (SIMULATED front end, `models/simulated.py`: outputs derived from
+ground truth with model-like noise, not learned models) are mapped by LEXI-SG. Each map's
+`scene_graph` is a `SceneGraph` pytree; its keyframes are `(room node, camera-to-room pose)`
+rows, so the ATE is a jittable function of the room graph. We differentiate one scene's ATE
+with respect to every edge measurement (through `optimize`'s implicit gradient) and solve and
+score all three scenes in one `jax.vmap`, stacked in one capacity bucket.
+
+    python examples/map_grad_vmap.py      # LEXISG_EXAMPLE_SIZE=small for a quick run
+"""
+
 import os
 
 import jax
@@ -55,10 +54,8 @@ scenes = [mapped_scene(s) for s in (0, 1, 2)]
 for walk, result in scenes:
     print(result)
 
-# %% [markdown]
 # One capacity bucket for the three scene graphs and their keyframe rows.
 
-# %%
 graphs = [r.scene_graph for _, r in scenes]
 caps = [max(c) for c in zip(*[(g.rooms.node_mask.shape[0], g.rooms.edges.valid.shape[0], g.objects.mask.shape[0],
                                g.room_points.shape[0], g.object_points.shape[0]) for g in graphs])]
@@ -82,11 +79,9 @@ def scene_ate(rooms, keyframes, gt, delta):
 
 zero = jnp.zeros((caps[1], 7))
 
-# %% [markdown]
 # `jax.grad` of the first scene's ATE with respect to its edge measurements (tangent space):
 # which edges would move the trajectory towards the truth.
 
-# %%
 value, grad = jax.value_and_grad(scene_ate, argnums=3)(graphs[0].rooms, rows[0], gts[0], zero)
 valid = np.asarray(graphs[0].rooms.edges.valid)
 kind = np.asarray(graphs[0].rooms.edges.kind)
@@ -94,10 +89,8 @@ print(f"ATE {float(value):.4f} m [simulated]; |d ATE / d edge| per live edge (ki
 for e in np.flatnonzero(valid):
     print(f"  edge {e} ({'loop closure' if kind[e] == EdgeKind.LOOP_CLOSURE else 'transition'}): {np.linalg.norm(np.asarray(grad)[e]):.3e}")
 
-# %% [markdown]
 # `jax.vmap` over the three scenes' stacked graphs: solve and score in one call.
 
-# %%
 stacked = stack_scene_graphs(graphs)
 kfs = jax.tree.map(lambda *x: jnp.stack(x), *rows)
 batched = jax.jit(jax.vmap(lambda g, kf, gt: scene_ate(g, kf, gt, zero)))(stacked.rooms, kfs, jnp.stack(gts))
