@@ -164,5 +164,5 @@ def test_the_cycle_finder_finds_a_cycle():
 def test_back_end_modules_import_no_circle():
     graph = _module_imports()
     assert {"lexisg_jax.graph", "lexisg_jax.validation", "lexisg_jax.optim.api"} <= graph.keys()
-    assert "lexisg_jax.field_checks" in graph["lexisg_jax.graph"]  # the walk sees imports
+    assert "lexisg_jax.field_checks" in graph["lexisg_jax.graph.validate"]  # the walk sees imports
     assert _cycles(graph) == []
