@@ -27,6 +27,15 @@ rotation angles (with ``integral u^n exp(sigma u) du`` from a power series in
 ``sigma`` near zero) and by the closed form elsewhere. Branches are selected with
 the double-``where`` pattern so forward- and reverse-mode derivatives stay finite
 everywhere, the identity included. ``log`` is valid up to a rotation angle of pi.
+
+One public group
+----------------
+``Sim3`` is the library's one Sim(3) type. The optimiser's inner loop evaluates the
+same group on scalar components (:mod:`lexisg_jax.optim.lean_sim3`, private to
+:mod:`lexisg_jax.optim`, same parameters, tangent and formulas) because XLA fuses that
+form into a few elementwise loops per edge; it reads and returns ``Sim3`` parameters,
+and ``tests/test_lean_sim3_parity.py`` holds the two equal (values and derivatives,
+float64 and float32).
 """
 
 from __future__ import annotations

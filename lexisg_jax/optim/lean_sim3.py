@@ -4,7 +4,17 @@ The same group as :class:`lexisg_jax.sim3.Sim3` (same parameters, tangent and
 formulas), written on separate scalar components so that, vmapped over edges,
 XLA fuses a whole residual-and-Jacobian evaluation into a few elementwise loops
 instead of hundreds of small kernels (matrix products, concatenations, scans).
-The tests check it against ``Sim3`` to rounding.
+
+It is the optimiser's private fast path, not a second public group: users, the mapper,
+the exporters and the metrics use :class:`~lexisg_jax.sim3.Sim3`; only the residuals
+and implicit differentiation in :mod:`lexisg_jax.optim` call this module, on the same
+``(..., 8)`` parameters that ``Sim3`` stores, and hand ``Sim3`` values back. It is kept
+separate rather than merged into ``Sim3`` because ``Sim3`` is a ``jaxlie``
+``MatrixLieGroup`` (batched array methods, matrices, ``jaxlie``'s manifold helpers),
+and writing it on scalar components would give up that interface for a speed that
+only the solver's inner loop needs. ``tests/test_lean_sim3_parity.py`` checks exp,
+log, compose, inverse and apply and their forward- and reverse-mode derivatives
+against ``Sim3`` to rounding, in float64 and float32.
 
 Elements are tuples ``(q, t, s)`` with ``q = (w, x, y, z)`` a unit quaternion,
 ``t = (x, y, z)`` and ``s`` the log-scale; 3-vectors are tuples of arrays. The
