@@ -82,43 +82,57 @@ def test_public_api_names_resolve():
     assert lexisg_jax.optimize is __import__("lexisg_jax.optim", fromlist=["optimize"]).optimize
 
 
-def _module_imports() -> dict[str, set[str]]:
-    """Every back-end module and the back-end modules it imports (at any depth of the file,
-    function-level imports included, type-checking-only imports not). ``from pkg import name`` counts as an import of
-    ``pkg.name`` when that is a module, else of ``pkg``; a module's own ancestor packages
-    are not counted (importing a submodule always runs them first)."""
+def _module_imports(packages: tuple[str, ...] = ("lexisg_jax",), dynamic: bool = False) -> dict[str, set[str]]:
+    """Every module of ``packages`` and the modules of ``packages`` it imports (at any depth of
+    the file, function-level imports included, type-checking-only imports not). ``from pkg
+    import name`` counts as an import of ``pkg.name`` when that is a module, else of ``pkg``; a
+    module's own ancestor packages are not counted (importing a submodule always runs them
+    first). With ``dynamic``, a string constant that names a module (``import_module("m")``,
+    an entry ``"m:Class"``) and a package's ``_LAZY`` table of submodules count as imports."""
     names: dict[str, Path] = {}
-    for path in ROOT.rglob("*.py"):
-        parts = list(path.relative_to(ROOT.parent).with_suffix("").parts)
-        if parts[-1] == "__init__":
-            parts = parts[:-1]
-        names[".".join(parts)] = path
+    for pkg in packages:
+        for path in (ROOT.parent / pkg).rglob("*.py"):
+            parts = list(path.relative_to(ROOT.parent).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            names[".".join(parts)] = path
     graph: dict[str, set[str]] = {}
     for name, path in names.items():
         package = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
-        found: set[str] = set()
-        tree = ast.parse(path.read_text(), str(path))
-        type_only = {  # imports under ``if TYPE_CHECKING:`` never run
-            id(n) for block in ast.walk(tree)
-            if isinstance(block, ast.If) and ast.unparse(block.test).endswith("TYPE_CHECKING")
-            for n in ast.walk(block)
-        }
-        for node in ast.walk(tree):
-            if id(node) in type_only:
-                continue
-            if isinstance(node, ast.ImportFrom):
-                if node.level:
-                    base = ".".join(package[: len(package) - node.level + 1] + ([node.module] if node.module else []))
-                elif node.module and node.module.split(".")[0] == "lexisg_jax":
-                    base = node.module
-                else:
-                    continue
-                subs = {f"{base}.{a.name}" for a in node.names} & names.keys()
-                found |= subs if subs else ({base} & names.keys())
-            elif isinstance(node, ast.Import):
-                found |= {a.name for a in node.names} & names.keys()
-        graph[name] = {d for d in found if d != name and not name.startswith(d + ".")}
+        graph[name] = {d for d in _imports_in(path, package, names, packages, dynamic) if d != name and not name.startswith(d + ".")}
     return graph
+
+
+def _imports_in(path: Path, package: list[str], names, packages=("lexisg_jax",), dynamic=False) -> set[str]:
+    """The modules in ``names`` that the file at ``path`` (in ``package``) imports."""
+    found: set[str] = set()
+    tree = ast.parse(path.read_text(), str(path))
+    type_only = {  # imports under ``if TYPE_CHECKING:`` never run
+        id(n) for block in ast.walk(tree)
+        if isinstance(block, ast.If) and ast.unparse(block.test).endswith("TYPE_CHECKING")
+        for n in ast.walk(block)
+    }
+    for node in ast.walk(tree):
+        if id(node) in type_only:
+            continue
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = ".".join(package[: len(package) - node.level + 1] + ([node.module] if node.module else []))
+            elif node.module and node.module.split(".")[0] in packages:
+                base = node.module
+            else:
+                continue
+            subs = {f"{base}.{a.name}" for a in node.names} & names.keys()
+            found |= subs if subs else ({base} & names.keys())
+        elif isinstance(node, ast.Import):
+            found |= {a.name for a in node.names} & names.keys()
+        elif dynamic and isinstance(node, ast.Constant) and isinstance(node.value, str):
+            found |= {node.value.split(":")[0]} & names.keys()
+        elif dynamic and isinstance(node, ast.Assign) and ast.unparse(node.targets[0]) == "_LAZY":
+            mod = ".".join(package)
+            found |= {f"{mod}.{c.value}" for c in ast.walk(node.value) if isinstance(c, ast.Constant)
+                      and isinstance(c.value, str)} & names.keys()
+    return found
 
 
 def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
@@ -166,3 +180,71 @@ def test_back_end_modules_import_no_circle():
     assert {"lexisg_jax.graph", "lexisg_jax.validation", "lexisg_jax.optim.api"} <= graph.keys()
     assert "lexisg_jax.field_checks" in graph["lexisg_jax.graph.validate"]  # the walk sees imports
     assert _cycles(graph) == []
+
+
+#: Modules that the product does not run yet, each with the reason it stays. A module joins
+#: this list only with a reason; one that the product starts to run comes off it.
+KNOWN_ORPHANS = {
+    "lexisg_jax.loop_closure": "the jittable loop closure; the mapper still runs its own copy",
+    **{f"models.image{sub}": "the weight-free image front-end, not yet wired into `lexisg run`"
+       for sub in ("", ".cues", ".densify", ".motion", ".pairs", ".reconstructor", ".sfm")},
+}
+
+
+def _product_roots() -> set[str]:
+    """What the product runs: the ``lexisg`` command, the entry points in pyproject.toml, the
+    mapper, the exporters, the public API re-exported by ``lexisg_jax`` (its ``_LAZY``
+    table), and the modules the documented examples in ``examples/`` import."""
+    import tomllib
+
+    project = tomllib.loads((ROOT.parent / "pyproject.toml").read_text())["project"]
+    targets = list(project.get("scripts", {}).values())
+    for group in project.get("entry-points", {}).values():
+        targets += list(group.values())
+    roots = {t.split(":")[0] for t in targets}
+    roots |= {"lexisg_jax", "lexisg_jax.cli", "lexisg_jax.mapper", "lexisg_jax.export"}
+    return roots
+
+
+def _unreached(graph: dict[str, set[str]], roots: set[str]) -> tuple[list[str], set[str]]:
+    """Modules of ``graph`` not imported, transitively, from ``roots``; and those reached."""
+    graph = {name: set(deps) for name, deps in graph.items()}
+    for name in graph:  # importing a module runs its ancestor packages
+        parts = name.split(".")
+        graph[name] |= {".".join(parts[:k]) for k in range(1, len(parts))} & graph.keys()
+    reached: set[str] = set()
+    stack = sorted(roots & graph.keys())
+    while stack:
+        m = stack.pop()
+        if m not in reached:
+            reached.add(m)
+            stack.extend(graph[m])
+    return sorted(graph.keys() - reached), reached
+
+
+def _orphans() -> tuple[list[str], set[str]]:
+    packages = ("lexisg_jax", "models")
+    graph = _module_imports(packages, dynamic=True)
+    roots = _product_roots()
+    for path in sorted((ROOT.parent / "examples").glob("*.py")):
+        roots |= _imports_in(path, ["examples"], dict.fromkeys(graph), packages)
+    return _unreached(graph, roots)
+
+
+def test_no_orphan_modules():
+    """Every module of ``lexisg_jax`` and ``models`` is run by the product (see
+    :func:`_product_roots`) or is a known, listed exception."""
+    orphans, reached = _orphans()
+    # The walk really follows the product: the CLI reaches the optimiser through the mapper,
+    # the entry points reach the front-ends, the public API's lazy table reaches its modules.
+    assert {"lexisg_jax.mapper.streaming", "lexisg_jax.optim.lean_sim3", "lexisg_jax.scene_graph.merge",
+            "models.adapters.vggt", "lexisg_jax.io.g2o", "lexisg_jax.metrics.ate"} <= reached
+    assert all(name in reached or name in orphans for name in KNOWN_ORPHANS), "a listed module no longer exists"
+    assert set(orphans) <= set(KNOWN_ORPHANS), f"modules the product never imports: {sorted(set(orphans) - set(KNOWN_ORPHANS))}"
+
+
+def test_the_orphan_walk_finds_an_unimported_module():
+    graph = {"p": set(), "p.a": {"p.b"}, "p.b": set(), "p.c": set(), "p.d": {"p.a"}, "p.e": set(), "p.e.f": set()}
+    orphans, reached = _unreached(graph, {"p.a", "p.e.f"})
+    assert orphans == ["p.c", "p.d"]  # nothing imports them (d imports a; a does not import d)
+    assert reached == {"p", "p.a", "p.b", "p.e", "p.e.f"}  # ancestors of a reached module run
