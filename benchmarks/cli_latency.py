@@ -98,7 +98,8 @@ def main() -> None:
                     times.setdefault((label, name), []).append(dt)
                     codes[(label, name)] = rc
         load = open("/proc/loadavg").read().split()[:3] if Path("/proc/loadavg").exists() else ["?"] * 3
-    header = ["case", *[f"{label}: median s (min..max), exit" for label in trees]]
+    header = ["case", *[f"{label}: median s (min..max), exit" if args.baseline else "median s (min..max), exit"
+                        for label in trees]]
     if args.baseline:
         header.append("ratio baseline / this")
     lines = [
@@ -108,9 +109,9 @@ def main() -> None:
         "heavy import. `lexisg_jax` and `lexisg_jax.cli` import no JAX, numpy or scipy; `demo`, `run` and "
         "`eval` check their arguments, the output folder and the input files (`lexisg_jax.io.frame_scan`: "
         "each frame file's header and end) before loading JAX. Each case is a fresh `python -m "
-        "lexisg_jax.cli ...` process (what the console script runs). In the baseline the truncated-frame "
-        "case ends with another error (the simulated front end's 'needs a dataset folder'), after JAX has "
-        "loaded: it has no frame scan and would meet the bad frame only while mapping.",
+        "lexisg_jax.cli ...` process (what the console script runs)."
+        + (" The baseline has no frame scan: its truncated-frame case may end with another error, after JAX "
+           "has loaded." if args.baseline else ""),
         "",
         f"`python benchmarks/cli_latency.py --repeats {args.repeats}"
         + (f" --baseline {args.baseline}`" if args.baseline else "`"),
@@ -133,6 +134,13 @@ def main() -> None:
             b = med[f"baseline {args.baseline}"]
             row.append(f"{b / med['this checkout']:.1f}x")
         lines.append("| " + " | ".join(row) + " |")
+    this = {name: statistics.median(times[("this checkout", name)]) for name, _ in cases}
+    over = [name for name, t in this.items() if t > 0.5]
+    lines += ["", "What it means: " + (
+        "every case answers within the 0.5 s target (median)." if not over else
+        f"{len(this) - len(over)} of {len(this)} cases answer within the 0.5 s target (median); over it: "
+        + ", ".join(f"{name} ({this[name]:.2f} s)" for name in over) + ". On a shared machine the load adds "
+        "to every fresh process's start-up (the Python interpreter and its imports).")]
     text = "\n".join(lines)
     print(text)
     if args.out:
