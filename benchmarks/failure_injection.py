@@ -30,7 +30,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import platform
+import re
 import statistics
 import sys
 import time
@@ -43,6 +43,8 @@ import jax  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 import numpy as onp  # noqa: E402
+
+import _machine  # noqa: E402  (benchmarks/_machine.py)
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -131,10 +133,6 @@ def run_world(seed: int, rooms: int, size: tuple[int, int], fps: float) -> dict:
     return out
 
 
-def _machine() -> str:
-    cpu = next((ln.split(":", 1)[1].strip() for ln in Path("/proc/cpuinfo").read_text().splitlines()
-                if ln.startswith("model name")), platform.processor()) if Path("/proc/cpuinfo").exists() else ""
-    return f"{os.cpu_count()}-core {platform.machine()} CPU ({cpu})"
 
 
 def report(rows: list[dict], args, load: tuple[str, str], wall: float) -> str:
@@ -151,7 +149,7 @@ def report(rows: list[dict], args, load: tuple[str, str], wall: float) -> str:
         f"{cmd} --write",
         "```",
         "",
-        f"Machine: {_machine()}, shared with other jobs (load average {load[0]} at the start, {load[1]} at the "
+        f"Machine: {_machine.describe()}, shared with other jobs (load average {load[0]} at the start, {load[1]} at the "
         f"end); XLA single-threaded. {len(rows)} worlds in {wall / 60:.0f} min.",
         "",
         f"Input (SIMULATED): procedural apartments of {args.rooms} rooms besides the corridor (world seed = noise "
@@ -168,7 +166,7 @@ def report(rows: list[dict], args, load: tuple[str, str], wall: float) -> str:
     for r in rows:
         lines.append(
             f"| {r['seed']} | {r['frames']} | {r['failed_batch']} | {r['ate_clean']:.4f} | {r['ate_injected']:.4f} | "
-            f"{r['ratio']:.2f} | {r['keyframes_clean']} / {r['keyframes_injected']} | "
+            f"{r['ratio']:.2f} | {r.get('keyframes_clean', 'n/a')} / {r.get('keyframes_injected', 'n/a')} | "
             f"{r['rooms_clean']} / {r['rooms_injected']} ({r['failed_rooms_injected']}) |"
         )
     spread = statistics.stdev(ratios) if len(ratios) > 1 else 0.0
@@ -187,30 +185,73 @@ def report(rows: list[dict], args, load: tuple[str, str], wall: float) -> str:
     return "\n".join(lines) + "\n"
 
 
+_LINE = re.compile(
+    r"world (?P<seed>\d+): (?P<frames>\d+) frames, failed (?P<failed_batch>frames \d+\.\.\d+); ATE clean "
+    r"(?P<ate_clean>[\d.na]+) m, injected (?P<ate_injected>[\d.na]+) m, ratio (?P<ratio>[\d.na]+); rooms "
+    r"(?P<rooms_clean>\d+) / (?P<rooms_injected>\d+) \((?P<failed_rooms_injected>\d+) failed\); "
+    r"(?P<wall_clean>[\d.]+) s \+ (?P<wall_injected>[\d.]+) s"
+    r"(?:; keyframes (?P<keyframes_clean>\d+) / (?P<keyframes_injected>\d+))?(?:; load (?P<load>[\d.]+))?"
+)
+
+
+def _line(r: dict) -> str:
+    """One world's result as one log line (``--from-logs`` reads these back)."""
+    return (f"world {r['seed']}: {r['frames']} frames, failed {r['failed_batch']}; ATE clean {r['ate_clean']:.4f} m, "
+            f"injected {r['ate_injected']:.4f} m, ratio {r['ratio']:.2f}; rooms {r['rooms_clean']} / "
+            f"{r['rooms_injected']} ({r['failed_rooms_injected']} failed); "
+            f"{r['wall_clean']:.0f} s + {r['wall_injected']:.0f} s; "
+            f"keyframes {r['keyframes_clean']} / {r['keyframes_injected']}; load {_machine.load()}")
+
+
+def _rows_from_logs(paths: list[str]) -> list[dict]:
+    rows: dict = {}
+    for path in paths:
+        for line in Path(path).read_text().splitlines():
+            m = _LINE.match(line)
+            if m:
+                r = {k: v for k, v in m.groupdict().items() if v is not None}
+                for k in ("seed", "frames", "rooms_clean", "rooms_injected", "failed_rooms_injected",
+                          "keyframes_clean", "keyframes_injected"):
+                    if k in r:
+                        r[k] = int(r[k])
+                for k in ("ate_clean", "ate_injected", "wall_clean", "wall_injected"):
+                    r[k] = float(r[k])
+                r["ratio"] = r["ate_injected"] / r["ate_clean"]  # full precision, not the log's rounding
+                rows[r["seed"]] = r
+    return [rows[k] for k in sorted(rows)]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--worlds", type=int, default=20)
+    ap.add_argument("--first", type=int, default=0, help="first world seed (to split a sweep across processes)")
     ap.add_argument("--rooms", type=int, default=4)
     ap.add_argument("--width", type=int, default=64)
     ap.add_argument("--height", type=int, default=48)
     ap.add_argument("--fps", type=float, default=3.0)
     ap.add_argument("--quick", action="store_true", help="3 worlds of 3 rooms at 48 x 36")
+    ap.add_argument("--from-logs", nargs="+", default=None, metavar="LOG",
+                    help="build the report from the per-world lines of earlier runs' output instead of running")
     ap.add_argument("--write", action="store_true", help="write benchmarks/results/failure_injection.md")
     args = ap.parse_args()
     if args.quick:
         args.worlds, args.rooms, args.width, args.height = 3, 3, 48, 36
-    load0 = Path("/proc/loadavg").read_text().split()[0] if Path("/proc/loadavg").exists() else "?"
-    t0 = time.perf_counter()
-    rows = []
-    for k in range(args.worlds):
-        r = run_world(k, args.rooms, (args.width, args.height), args.fps)
-        rows.append(r)
-        print(f"world {k}: {r['frames']} frames, failed {r['failed_batch']}; ATE clean {r['ate_clean']:.4f} m, "
-              f"injected {r['ate_injected']:.4f} m, ratio {r['ratio']:.2f}; rooms {r['rooms_clean']} / "
-              f"{r['rooms_injected']} ({r['failed_rooms_injected']} failed); "
-              f"{r['wall_clean']:.0f} s + {r['wall_injected']:.0f} s", flush=True)
-    load1 = Path("/proc/loadavg").read_text().split()[0] if Path("/proc/loadavg").exists() else "?"
-    text = report(rows, args, (load0, load1), time.perf_counter() - t0)
+    if args.from_logs:
+        rows = _rows_from_logs(args.from_logs)
+        loads = [float(r["load"]) for r in rows if "load" in r]
+        load = (f"{min(loads):.1f}", f"{max(loads):.1f}") if loads else ("?", "?")
+        wall = sum(r["wall_clean"] + r["wall_injected"] for r in rows)
+        args.worlds = len(rows)
+    else:
+        load0 = _machine.load()
+        t0 = time.perf_counter()
+        rows = []
+        for k in range(args.first, args.first + args.worlds):
+            r = run_world(k, args.rooms, (args.width, args.height), args.fps)
+            rows.append(r)
+            print(_line(r), flush=True)
+        load, wall = (load0, _machine.load()), time.perf_counter() - t0
+    text = report(rows, args, load, wall)
     print(text)
     if args.write:
         (ROOT / "benchmarks" / "results" / "failure_injection.md").write_text(text)
