@@ -21,3 +21,8 @@ def load() -> str:
     """The 1-minute load average, or ``"?"`` where the system does not say."""
     path = Path("/proc/loadavg")
     return path.read_text().split()[0] if path.exists() else "?"
+
+
+def report_head(title: str, command: str) -> list[str]:
+    """A report's first lines: its title and the command that writes it."""
+    return [f"# {title}", "", "Command (repository root):", "", "```", command, "```", ""]

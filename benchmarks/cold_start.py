@@ -184,14 +184,7 @@ def main() -> None:
     cmd = "python benchmarks/cold_start.py" + (f' --demo-args "{args.demo_args}"' if args.demo_args else "")
     demo_cmd = "lexisg demo --out OUT" + (f" {args.demo_args}" if args.demo_args else "")
     lines = [
-        "# The demo from a cold start (simulated front end)",
-        "",
-        "Command (repository root):",
-        "",
-        "```",
-        f"{cmd} --write",
-        "```",
-        "",
+        *_machine.report_head("The demo from a cold start (simulated front end)", f"{cmd} --write"),
         f"Machine: {_machine.describe()}, shared with other jobs (load average {', '.join(loads)} at the start and after each "
         "step); XLA single-threaded, as `lexisg` sets it.",
         "",

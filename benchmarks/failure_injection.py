@@ -141,14 +141,8 @@ def report(rows: list[dict], args, load: tuple[str, str], wall: float) -> str:
     n_over = sum(x > BOUND for x in ratios)
     cmd = "python benchmarks/failure_injection.py" + (" --quick" if args.quick else f" --worlds {args.worlds}")
     lines = [
-        "# One failed reconstruction against the same run without it (simulated)",
-        "",
-        "Command (repository root):",
-        "",
-        "```",
-        f"{cmd} --write",
-        "```",
-        "",
+        *_machine.report_head("One failed reconstruction against the same run without it (simulated)",
+                              f"{cmd} --write"),
         f"Machine: {_machine.describe()}, shared with other jobs (load average {load[0]} at the start, {load[1]} at the "
         f"end); XLA single-threaded. {len(rows)} worlds in {wall / 60:.0f} min.",
         "",
