@@ -135,7 +135,7 @@ def run_world(seed: int, rooms: int, size: tuple[int, int], fps: float) -> dict:
 
 
 
-def report(rows: list[dict], args, load: tuple[str, str], wall: float) -> str:
+def report(rows: list[dict], args, load: str, wall: float) -> str:
     ratios = [r["ratio"] for r in rows]
     worst = max(rows, key=lambda r: r["ratio"])
     n_over = sum(x > BOUND for x in ratios)
@@ -143,24 +143,24 @@ def report(rows: list[dict], args, load: tuple[str, str], wall: float) -> str:
     lines = [
         *_machine.report_head("One failed reconstruction against the same run without it (simulated)",
                               f"{cmd} --write"),
-        f"Machine: {_machine.describe()}, shared with other jobs (load average {load[0]} at the start, {load[1]} at the "
-        f"end); XLA single-threaded. {len(rows)} worlds in {wall / 60:.0f} min.",
+        f"Machine: {_machine.describe()}, shared with other jobs (load average {load}); XLA single-threaded. "
+        f"{len(rows)} worlds, {wall / 60:.0f} min of mapping.",
         "",
         f"Input (SIMULATED): procedural apartments of {args.rooms} rooms besides the corridor (world seed = noise "
-        f"seed = k for k = 0..{len(rows) - 1}), walked at {args.fps:g} frames/s with one revisit, "
+        f"seed = k for k = {min(r['seed'] for r in rows)}..{max(r['seed'] for r in rows)}), walked at {args.fps:g} frames/s with one revisit, "
         f"{args.width} x {args.height} pixels; the simulated front end with its default noise and no random "
         "failures; the demo's room-cut settings, loop closure on, objects off. Each world is mapped twice: "
         "**clean** (nothing fails) and **injected** (the middle reconstruction call of the clean run fails the way "
         "the simulated reconstructor reports a failure: every pose but the anchor, the depth and the points NaN). "
         "ATE: keyframe ATE RMSE after Sim(3) alignment (evo's), over the keyframes that have a pose.",
         "",
-        "| world | frames | failed batch | ATE clean (m) | ATE injected (m) | ratio | keyframes clean / injected | rooms clean / injected (failed) |",
-        "|---:|---:|---|---:|---:|---:|---:|---:|",
+        "| world | frames | failed batch | ATE clean (m) | ATE injected (m) | ratio | rooms clean / injected (failed) |",
+        "|---:|---:|---|---:|---:|---:|---:|",
     ]
     for r in rows:
         lines.append(
             f"| {r['seed']} | {r['frames']} | {r['failed_batch']} | {r['ate_clean']:.4f} | {r['ate_injected']:.4f} | "
-            f"{r['ratio']:.2f} | {r.get('keyframes_clean', 'n/a')} / {r.get('keyframes_injected', 'n/a')} | "
+            f"{r['ratio']:.2f} | "
             f"{r['rooms_clean']} / {r['rooms_injected']} ({r['failed_rooms_injected']}) |"
         )
     spread = statistics.stdev(ratios) if len(ratios) > 1 else 0.0
@@ -174,7 +174,11 @@ def report(rows: list[dict], args, load: tuple[str, str], wall: float) -> str:
         "",
         "What it means: a ratio near 1 says the failed batch cost only its own frames (they have no pose and are "
         "not scored) and the rooms after it stayed where they belong; a ratio far above 1 says the failure "
-        "displaced the rest of the map (the rooms after it were placed through a weak or wrong link).",
+        "displaced the rest of the map (the rooms after it were placed through a weak or wrong link). Where the "
+        "injected run has no failed room, the failed call spanned the frames of two visits (a loop-closure merge's "
+        "verification reconstruction): the merge is refused instead of a room being marked failed. "
+        "A ratio below 1 comes from a different map (other room cuts and links after the failure), not from the "
+        "failure helping.",
     ]
     return "\n".join(lines) + "\n"
 
@@ -233,7 +237,7 @@ def main() -> None:
     if args.from_logs:
         rows = _rows_from_logs(args.from_logs)
         loads = [float(r["load"]) for r in rows if "load" in r]
-        load = (f"{min(loads):.1f}", f"{max(loads):.1f}") if loads else ("?", "?")
+        load = f"between {min(loads):.1f} and {max(loads):.1f} after the worlds that recorded it" if loads else "not recorded"
         wall = sum(r["wall_clean"] + r["wall_injected"] for r in rows)
         args.worlds = len(rows)
     else:
@@ -244,7 +248,7 @@ def main() -> None:
             r = run_world(k, args.rooms, (args.width, args.height), args.fps)
             rows.append(r)
             print(_line(r), flush=True)
-        load, wall = (load0, _machine.load()), time.perf_counter() - t0
+        load, wall = f"{load0} at the start, {_machine.load()} at the end", time.perf_counter() - t0
     text = report(rows, args, load, wall)
     print(text)
     if args.write:
