@@ -70,6 +70,8 @@ class RoomRecord:
     """Depth maps of the boundary frames (stream id -> ``(H, W)``), for scale ratios."""
     merged_from: Tuple[int, ...] = ()
     merged_into: int = -1
+    areas: Optional[onp.ndarray] = None
+    """``(P,)`` area of each point when the open-plan split divided the room, else None."""
     closed: bool = True
     """Ended by a trigger (False for the room still open at the end of the stream)."""
 

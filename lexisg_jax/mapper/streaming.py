@@ -74,6 +74,7 @@ from ..graph import (
     reserve,
 )
 from ..hysteresis import HysteresisState, hysteresis_params, hysteresis_step, initial_hysteresis_state
+from ..open_plan import split_open_plan
 from ..optim import OptimizerConfig, optimize
 from ..protocols import (
     CueEncoder,
@@ -493,6 +494,9 @@ class StreamingMapper:
         f = depth.shape[0]
         keep = set(range(min(nb, f))) | set(range(max(f - nb, 0), f))
         record.boundary_depth = {int(record.frame_ids[k]): depth[k].astype(onp.float32) for k in sorted(keep)}
+        if cfg.open_plan_split and cfg.mode == "rooms":  # an open-plan batch spans two areas
+            split = split_open_plan(record.points, record.local_poses)
+            record.areas = split.labels if split.areas > 1 else None
 
     def _finalise_room(self, record: RoomRecord) -> None:
         self.rooms.append(record)

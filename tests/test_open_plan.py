@@ -1,0 +1,138 @@
+"""The open-plan split: clouds of known rooms, scale-free, and the mapper hook."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as onp
+import pytest
+
+from lexisg_jax import LexisgError
+from lexisg_jax.mapper.config import MapperConfig
+from lexisg_jax.open_plan import OpenPlanConfig, split_open_plan
+from test_mapper_fakes import FakeReconstructor, FakeWorld, run_fake
+
+HEIGHT = 2.6
+
+
+def _inside(xy, rect, tol=0.0):
+    x0, y0, x1, y1 = rect
+    return (xy[:, 0] > x0 + tol) & (xy[:, 0] < x1 - tol) & (xy[:, 1] > y0 + tol) & (xy[:, 1] < y1 - tol)
+
+
+def room_cloud(rects, stubs=(), density=150.0, seed=0):
+    """Floor, ceiling and the outline walls of a union of rectangles (z up, metres),
+    plus wall segments ``stubs`` ``((x0, y0), (x1, y1))``; returned in a camera-like
+    room frame (x, -up, y) with the cameras' poses (level, at 1.5 m, around the middle)."""
+    rng = onp.random.default_rng(seed)
+    pts = []
+    for rect in rects:
+        x0, y0, x1, y1 = rect
+        n = int(density * (x1 - x0) * (y1 - y0))
+        xy = rng.uniform([x0, y0], [x1, y1], size=(n, 2))
+        for z in (0.0, HEIGHT):
+            pts.append(onp.c_[xy, onp.full(n, z)])
+        corners = [(x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0)]
+        segs = list(zip(corners[:-1], corners[1:]))
+        for a, b in segs:
+            a, b = onp.asarray(a), onp.asarray(b)
+            m = int(density * onp.linalg.norm(b - a) * HEIGHT / 2)
+            u = rng.uniform(size=(m, 1))
+            xy = a + u * (b - a)
+            keep = ~onp.any([_inside(xy, r, 0.05) for r in rects if r is not rect], axis=0) if len(rects) > 1 else \
+                onp.ones(m, bool)
+            pts.append(onp.c_[xy[keep], rng.uniform(0, HEIGHT, keep.sum())])
+    for a, b in stubs:
+        a, b = onp.asarray(a), onp.asarray(b)
+        m = int(density * onp.linalg.norm(b - a) * HEIGHT / 2)
+        pts.append(onp.c_[a + rng.uniform(size=(m, 1)) * (b - a), rng.uniform(0, HEIGHT, m)])
+    world = onp.concatenate(pts)
+    lo = onp.min([r[:2] for r in rects], axis=0)
+    hi = onp.max([r[2:] for r in rects], axis=0)
+    cams = onp.c_[rng.uniform(lo + 0.5, hi - 0.5, size=(20, 2)), onp.full(20, 1.5)]
+    frame = onp.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # world (x, y, z up) -> room (x, -z, y)
+    poses = onp.zeros((20, 8))
+    poses[:, 0] = 1.0  # level cameras looking along +z (north), OpenCV axes
+    poses[:, 4:7] = cams @ frame.T
+    return world @ frame.T, poses
+
+
+OPEN = ([(0.0, 0.0, 5.5, 4.5), (5.5, 0.0, 9.0, 3.6)], [((5.5, 0.0), (5.5, 0.3)), ((5.5, 3.3), (5.5, 3.6))])
+
+
+def test_open_plan_pair_is_split_at_the_shared_wall():
+    pts, poses = room_cloud(*OPEN)
+    out = split_open_plan(pts, poses)
+    assert out.areas == 2, out.reason
+    assert out.extent > 3.0 and 1.0 < out.width < 2.0
+    x = pts[:, 0]
+    assert onp.unique(out.labels).tolist() == [0, 1]
+    side = out.labels[x < 5.0]
+    assert (side == side[0]).mean() > 0.97  # the living room's points: one area
+    other = out.labels[x > 6.0]
+    assert (other != side[0]).mean() > 0.97  # the kitchen's: the other
+    axis, offset = out.cut
+    cut_x = offset / axis[0]  # the cut plane crosses the long (x) axis here
+    assert abs(abs(axis[0]) - 1.0) < 0.05 and 4.8 < abs(cut_x) < 6.2
+
+
+def test_split_is_scale_free():
+    pts, poses = room_cloud(*OPEN)
+    a = split_open_plan(pts, poses)
+    small = poses.copy()
+    small[:, 4:7] *= 0.3
+    b = split_open_plan(pts * 0.3, small)
+    assert b.areas == 2 and (a.labels == b.labels).mean() > 0.99
+    assert b.extent == pytest.approx(a.extent, rel=0.05)
+
+
+@pytest.mark.parametrize("rects", [
+    [(0.0, 0.0, 6.5, 5.5)],  # the largest single room of the generator
+    [(0.0, 0.0, 14.0, 1.4)],  # a corridor: long but narrow
+    [(0.0, 0.0, 5.5, 4.5), (5.5, 1.8, 8.5, 2.7)],  # floor seen through a 0.9 m door, 3 m deep
+], ids=["big_room", "corridor", "through_door"])
+def test_single_rooms_are_left_whole(rects):
+    pts, poses = room_cloud(rects)
+    out = split_open_plan(pts, poses)
+    assert out.areas == 1 and not out.labels.any(), out.reason
+
+
+def test_inputs_are_validated():
+    with pytest.raises(LexisgError, match="points"):
+        split_open_plan(onp.zeros((10, 2)), onp.zeros((1, 8)))
+    with pytest.raises(LexisgError, match="camera_poses"):
+        split_open_plan(onp.zeros((10, 3)), onp.zeros((1, 7)))
+    with pytest.raises(LexisgError, match="band"):
+        OpenPlanConfig(band=(0.7, 0.3))
+    assert split_open_plan(onp.zeros((10, 3)), onp.zeros((1, 8))).areas == 1  # too few points
+
+
+class OpenPlanReconstructor(FakeReconstructor):
+    """The fake's reconstruction, with the cloud of an open-plan pair for the room
+    that holds frame ``open_frame`` (other rooms keep the fake's single wall)."""
+
+    def __init__(self, world, open_frame):
+        super().__init__(world)
+        self.open_frame = open_frame
+        self.cloud, _ = room_cloud(*OPEN, density=60.0)
+
+    def reconstruct(self, images, frame_ids):
+        rec = super().reconstruct(images, frame_ids)
+        if self.open_frame not in onp.asarray(frame_ids).tolist():
+            return rec
+        n = self.cloud.shape[0]
+        return dataclasses.replace(rec, points=jnp.asarray(self.cloud), point_colors=jnp.full((n, 3), 0.5),
+                                   point_frame=jnp.zeros(n, jnp.int32), point_confidence=jnp.ones(n))
+
+
+@pytest.mark.slow  # a streaming run, ~15-40 s on a shared 2-core VM
+def test_mapper_marks_the_areas_of_an_open_plan_room():
+    world = FakeWorld(visits=(0, 1, 2), frames_per_room=40)
+    rec = OpenPlanReconstructor(world, open_frame=60)
+    res = run_fake(world, rec, MapperConfig(min_room_length=10, persistence=3, lift_objects=False), segmenter=False)
+    live = res.live_rooms()
+    split = [r for r in live if r.areas is not None]
+    assert len(split) == 1 and 60 in split[0].frame_ids.tolist()
+    assert split[0].areas.shape == (split[0].points.shape[0],) and set(onp.unique(split[0].areas)) == {0, 1}
+    assert all(r.areas is None for r in live if r is not split[0])
