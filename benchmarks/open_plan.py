@@ -158,7 +158,14 @@ def main(argv=None) -> int:
             md.append(f"| {r['seed']} | {r['rooms']} | {r['split']} | " + " | ".join(
                 f"{float(r['off'][m]):.3f} -> {float(r['on'][m]):.3f}" for m in METRICS) + " |")
         md.append("")
-    md += ["Worst is the lowest value over the worlds (the largest drop for on - off)."]
+    md += ["Worst is the lowest value over the worlds (the largest drop for on - off).", "",
+           "Reading: Hydra's precision is size-weighted, so splitting a room can never lower it (each area's best "
+           "ground-truth overlap is at least its part of the whole room's); recall can fall, because a ground-truth "
+           "room cut in two is matched by its larger half only. HOV-SG's precision is an unweighted mean over "
+           "predicted rooms and can fall either way. The mapper's own rooms are often already mixed (batches "
+           "that run past a door, floor seen through doorways), so the split also fires on some rooms of the "
+           "ordinary worlds; it is off by default (`MapperConfig(open_plan_split=True)` turns it on) because it "
+           "trades recall for precision there too."]
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(md) + "\n", encoding="utf-8")

@@ -64,9 +64,11 @@ class MapperConfig:
         window) is solved exactly by composing its edges from the anchor; LM runs
         only once loop closures have made cycles.
     Open plan
-        ``open_plan_split``: after reconstruction, a room whose floor footprint is
-        longer than one functional room is split in two areas
-        (:func:`lexisg_jax.open_plan.split_open_plan`; ``RoomRecord.areas``).
+        ``open_plan_split`` (off by default): after reconstruction, a room whose floor
+        footprint is longer than one functional room is split in two areas
+        (:func:`lexisg_jax.open_plan.split_open_plan`; ``RoomRecord.areas``). On
+        simulated apartments it raises room precision and lowers recall slightly, also
+        on worlds without open plan (``benchmarks/results/open_plan.md``).
     Maps
         ``room_voxel`` (room clouds are voxel-downsampled at this size, room
         units) and ``max_room_points`` (a stride cap before downsampling).
@@ -102,7 +104,7 @@ class MapperConfig:
     room_voxel: float = 0.05
     max_room_points: int = 200_000
     node_capacity: int = 64
-    open_plan_split: bool = True
+    open_plan_split: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
