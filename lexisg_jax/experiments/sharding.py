@@ -9,9 +9,14 @@ are dropped from the result. The per-scene arithmetic is the one-device program'
 so the results agree with it to rounding.
 
 Several devices on one machine (GPUs, or CPU devices forced with
-``XLA_FLAGS=--xla_force_host_platform_device_count=4`` before JAX is imported; add
-``--xla_cpu_multi_thread_eigen=false`` there, since XLA:CPU's shared Eigen thread pool can
-wedge on these vmapped while loops with several forced devices) are used as they are. Across hosts, call :func:`jax.distributed.initialize` first on
+``XLA_FLAGS=--xla_force_host_platform_device_count=4`` before JAX is imported) are used
+as they are. Forced CPU devices run on one thread pool of XLA's CPU client, as many
+threads as cores unless the ``NPROC`` environment variable says otherwise; a device's LM
+while loop holds a pool thread while it waits for its body, so with as many devices as
+threads every thread waits and the call never returns (2 devices on a 2-core machine).
+Set ``NPROC`` to a few times the device count (``NPROC=8`` for 4 devices) before JAX
+starts, or run one process per device with :func:`jax.distributed.initialize` on
+localhost. Across hosts, call :func:`jax.distributed.initialize` first on
 every process (with ``coordinator_address``, ``num_processes`` and ``process_id``, or
 from the cluster's environment under SLURM / Open MPI / Cloud TPU), build the *same*
 :class:`~lexisg_jax.experiments.scenes.SceneBatch` on every process (the seeds make
