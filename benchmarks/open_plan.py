@@ -44,7 +44,6 @@ for p in (ROOT, ROOT / "benchmarks"):
 import paper_tables as pt  # noqa: E402
 
 from lexisg_jax.mapper.config import MapperConfig  # noqa: E402
-from lexisg_jax.synthetic import FloorPlanConfig  # noqa: E402
 from models.simulated import SimulatedNoise  # noqa: E402
 
 METRICS = ("hydra_p", "hydra_r", "hovsg_p", "hovsg_r")

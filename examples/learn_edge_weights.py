@@ -27,7 +27,7 @@ from lexisg_jax.experiments.learning import learn_edge_weights, scene_ate
 SMALL = os.environ.get("LEXISG_EXAMPLE_SIZE") == "small"
 OUT = Path(os.environ.get("LEXISG_EXAMPLE_OUT", "example_out"))
 OUT.mkdir(parents=True, exist_ok=True)
-TRAIN, TEST, ROOMS, STEPS = (4, 4, (5, 7), 5) if SMALL else (16, 32, (10, 16), 30)
+TRAIN, TEST, ROOMS, STEPS = (2, 2, (4, 6), 2) if SMALL else (16, 32, (10, 16), 30)
 
 # %%
 train = ex.make_scenes(TRAIN, ROOMS, seed=0, loop_closure_noise=4.0)

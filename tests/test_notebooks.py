@@ -33,17 +33,27 @@ def test_every_notebook_is_an_example_script():
 CI_NOTEBOOKS = ("quickstart_optimize",)
 
 
+@pytest.fixture(scope="module")
+def compile_cache(tmp_path_factory) -> Path:
+    """One persistent JAX compilation cache for every notebook kernel of this run: a
+    program compiled by one notebook (the random graphs' Sim(3) algebra, the solver
+    at a shared shape) is loaded, not compiled again, by the next."""
+    return tmp_path_factory.mktemp("jax_cache")
+
+
 @pytest.mark.parametrize(
     "path",
     [p if p.stem in CI_NOTEBOOKS else pytest.param(p, marks=pytest.mark.slow) for p in NOTEBOOKS],
     ids=[p.stem for p in NOTEBOOKS],
 )
-def test_notebook_matches_script_and_runs(path: Path, tmp_path: Path):
+def test_notebook_matches_script_and_runs(path: Path, tmp_path: Path, compile_cache: Path):
     nb = nbformat.read(path, as_version=4)
     expected = make_notebooks.script_cells((ROOT / "examples" / f"{path.stem}.py").read_text())
     assert [(c.cell_type, c.source) for c in nb.cells] == expected, "regenerate: python scripts/make_notebooks.py"
     env = dict(os.environ, LEXISG_EXAMPLE_SIZE="small", LEXISG_EXAMPLE_OUT=str(tmp_path / "out"),
-               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               JAX_COMPILATION_CACHE_DIR=str(compile_cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+               JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
     env.pop("MPLBACKEND", None)  # the kernel's inline backend turns figures into outputs
     run = make_notebooks.build(ROOT / "examples" / f"{path.stem}.py")
     make_notebooks.execute(run, ROOT / "notebooks", env, timeout=600)

@@ -130,7 +130,8 @@ class OpenPlanReconstructor(FakeReconstructor):
 def test_mapper_marks_the_areas_of_an_open_plan_room():
     world = FakeWorld(visits=(0, 1, 2), frames_per_room=40)
     rec = OpenPlanReconstructor(world, open_frame=60)
-    res = run_fake(world, rec, MapperConfig(min_room_length=10, persistence=3, lift_objects=False, open_plan_split=True), segmenter=False)
+    cfg = MapperConfig(min_room_length=10, persistence=3, lift_objects=False, open_plan_split=True)
+    res = run_fake(world, rec, cfg, segmenter=False)
     live = res.live_rooms()
     split = [r for r in live if r.areas is not None]
     assert len(split) == 1 and 60 in split[0].frame_ids.tolist()
