@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import jax
 import numpy as onp
 from jax import numpy as jnp
 from jaxlie import SO3
@@ -78,6 +79,35 @@ def _walk(rng: onp.random.Generator, num_rooms: int, spacing: float) -> onp.ndar
         cells.append(nxt)
         visited.add(nxt)
     return onp.asarray(cells, dtype=onp.float64) * spacing
+
+
+def _pad(x: onp.ndarray, cap: int) -> jnp.ndarray:
+    """``x`` padded with copies of its first row to ``cap`` rows, float64."""
+    x = onp.asarray(x, onp.float64)
+    return jnp.asarray(onp.concatenate([x, onp.broadcast_to(x[:1], (cap - x.shape[0],) + x.shape[1:])]))
+
+
+#: Smallest bucket (rows) of the jitted Sim(3) algebra: graphs up to this size share one compilation.
+_MIN_BUCKET = 64
+
+
+@jax.jit
+def _ground_truth(tilt, yaw, pos, log_s):
+    rot = SO3.from_rpy_radians(tilt[:, 0], tilt[:, 1], yaw)
+    gt = Sim3.from_rotation_translation_log_scale(rot, pos, log_s)
+    return gt.wxyz_xyz_logs, gt.as_matrix()
+
+
+@jax.jit
+def _measure(gt_i, gt_j, noise):
+    """``Z_ij = (T_i^-1 T_j) exp(noise)`` (parameters) and its matrices."""
+    meas = (Sim3(gt_i).inverse() @ Sim3(gt_j) @ Sim3.exp(noise)).normalize()
+    return meas.wxyz_xyz_logs, meas.as_matrix()
+
+
+@jax.jit
+def _from_matrix(mats):
+    return Sim3.from_matrix(mats).normalize().wxyz_xyz_logs
 
 
 def _sim3_np(params: onp.ndarray, dtype) -> Sim3:
@@ -140,13 +170,9 @@ def random_room_graph(
     yaw = rng.uniform(-onp.pi, onp.pi, n)
     tilt = rng.normal(0.0, 0.05, (n, 2))
     log_s = rng.uniform(-room_log_scale_range, room_log_scale_range, n)
-    rot = SO3.from_rpy_radians(
-        jnp.asarray(tilt[:, 0]), jnp.asarray(tilt[:, 1]), jnp.asarray(yaw)
-    )
-    gt = Sim3.from_rotation_translation_log_scale(
-        rot, jnp.asarray(pos), jnp.asarray(log_s)
-    )
-    gt_params = onp.asarray(gt.wxyz_xyz_logs, dtype=onp.float64)
+    bn = max(_MIN_BUCKET, _next_pow2(n))  # the Sim(3) algebra runs jitted on a few bucket shapes
+    gt_params, gt_mats = (onp.asarray(x)[:n] for x in _ground_truth(_pad(tilt, bn), _pad(yaw, bn), _pad(pos, bn),
+                                                                    _pad(log_s, bn)))
 
     # Edges: the walk, then loop closures between nearby non-consecutive rooms.
     ei = list(range(n - 1))
@@ -171,19 +197,17 @@ def random_room_graph(
         [onp.full(3, translation_noise), onp.full(3, rotation_noise), [log_scale_noise]]
     )
     noise = rng.normal(0.0, 1.0, (m, 7)) * sig
-    gt64 = _sim3_np(gt_params, jnp.float64)
     ia, ja = onp.asarray(ei), onp.asarray(ej)
-    rel = Sim3(gt64.wxyz_xyz_logs[ia]).inverse() @ Sim3(gt64.wxyz_xyz_logs[ja])
-    meas = (rel @ Sim3.exp(jnp.asarray(noise))).normalize()
-    meas_params = onp.asarray(meas.wxyz_xyz_logs)
+    bm = max(_MIN_BUCKET, _next_pow2(m))
+    meas_params, mats = (onp.asarray(x)[:m] for x in _measure(
+        _pad(gt_params[ia], bm), _pad(gt_params[ja], bm), _pad(noise, bm)))
 
     # Initial guess: chain the transition measurements from the anchor.
-    mats = onp.asarray(Sim3(jnp.asarray(meas_params[: n - 1])).as_matrix())
     chain = onp.empty((n, 4, 4))
-    chain[0] = onp.asarray(Sim3(jnp.asarray(gt_params[0])).as_matrix())
+    chain[0] = gt_mats[0]
     for k in range(n - 1):
         chain[k + 1] = chain[k] @ mats[k]
-    init = onp.array(Sim3.from_matrix(jnp.asarray(chain)).normalize().wxyz_xyz_logs)
+    init = onp.array(_from_matrix(_pad(chain, bn)))[:n]
     init[0] = gt_params[0]
 
     cap_n = _next_pow2(n) if node_capacity is None else int(node_capacity)

@@ -47,9 +47,11 @@ def test_sharded_solve_equals_one_device():
     # single-threaded Eigen: with forced host devices XLA:CPU's shared Eigen pool can wedge
     # on vmapped while loops (seen as a hang with every thread asleep)
     flags = "--xla_force_host_platform_device_count=4 --xla_cpu_multi_thread_eigen=false"
-    env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu")
+    # NPROC: XLA's CPU client pool gets more threads than devices (a pool of one thread per
+    # core can hang: every thread waits inside a device's while loop)
+    env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu", NPROC="8")
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     out = subprocess.run([sys.executable, "-c", SCRIPT], cwd=ROOT, env=env,
-                         capture_output=True, text=True, timeout=300)
+                         capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "max pose difference" in out.stdout
