@@ -77,6 +77,8 @@ class RoomRecord:
     dropped from the room (no keyframe pose, points or pairs)."""
     merged_from: Tuple[int, ...] = ()
     merged_into: int = -1
+    areas: Optional[onp.ndarray] = None
+    """``(P,)`` area of each point when the open-plan split divided the room, else None."""
     closed: bool = True
     """Ended by a trigger (False for the room still open at the end of the stream)."""
 
