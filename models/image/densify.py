@@ -20,8 +20,8 @@ below ``min_confidence`` get depth 0 (unknown).
 from __future__ import annotations
 
 import dataclasses
-from functools import partial
-from typing import Tuple
+from functools import lru_cache, partial
+from typing import Optional, Tuple
 
 import jax
 import numpy as np
@@ -32,9 +32,9 @@ __all__ = ["SweepOptions", "densify_depth", "plane_sweep"]
 
 @dataclasses.dataclass(frozen=True)
 class SweepOptions:
-    planes: int = 48
-    neighbours: int = 4
-    window: int = 7
+    planes: int = 32
+    neighbours: int = 2
+    window: int = 5
     min_confidence: float = 0.15
     chunk: int = 2
     """Reference frames per ``vmap`` chunk (memory: chunk x planes x neighbours x H x W)."""
@@ -62,9 +62,10 @@ def _bilinear(img: jax.Array, u: jax.Array, v: jax.Array) -> Tuple[jax.Array, ja
     return val, inside
 
 
-def _zncc_cost(ref: jax.Array, warped: jax.Array, k: int) -> jax.Array:
-    mr, mw = _box(ref, k), _box(warped, k)
-    vr = _box(ref * ref, k) - mr * mr
+def _zncc_cost(ref: jax.Array, mr: jax.Array, vr: jax.Array, warped: jax.Array, k: int) -> jax.Array:
+    """``1 - ZNCC`` of ``warped`` against ``ref`` (its window mean ``mr`` and variance
+    ``vr`` computed once per reference frame); 2 where either window is flat."""
+    mw = _box(warped, k)
     vw = _box(warped * warped, k) - mw * mw
     cov = _box(ref * warped, k) - mr * mw
     zncc = cov / jnp.sqrt(jnp.maximum(vr * vw, 1e-10))
@@ -86,6 +87,8 @@ def plane_sweep(ref: jax.Array, nbrs: jax.Array, T_nr: jax.Array, nb_ok: jax.Arr
     u = jnp.arange(w, dtype=ref.dtype)[None, :] + zero + jnp.zeros((h, 1), ref.dtype)
     v = jnp.arange(h, dtype=ref.dtype)[:, None] + zero + jnp.zeros((1, w), ref.dtype)
     rays = jnp.stack([u, v, jnp.ones_like(u)], -1) @ jnp.linalg.inv(K).T
+    mr = _box(ref, window)
+    vr = _box(ref * ref, window) - mr * mr
 
     def cost_at(d: jax.Array) -> jax.Array:
         X = rays * d  # (H, W, 3) in the reference camera
@@ -97,7 +100,7 @@ def plane_sweep(ref: jax.Array, nbrs: jax.Array, T_nr: jax.Array, nb_ok: jax.Arr
             zs = jnp.where(z > 1e-6, z, 1.0)
             val, inside = _bilinear(img, px[..., 0] / zs, px[..., 1] / zs)
             seen = inside & (z > 1e-6) & ok
-            c = _zncc_cost(ref, jnp.where(seen, val, 0.0), window)
+            c = _zncc_cost(ref, mr, vr, jnp.where(seen, val, 0.0), window)
             return jnp.where(seen, c, 0.0), seen.astype(ref.dtype)
 
         c, s = jax.vmap(one)(nbrs, T_nr, nb_ok)
@@ -121,17 +124,29 @@ def plane_sweep(ref: jax.Array, nbrs: jax.Array, T_nr: jax.Array, nb_ok: jax.Arr
     return depth, conf
 
 
+@lru_cache(maxsize=None)
+def _batched_sweep(window: int):
+    """One jitted, frame-vmapped sweep per window size (compiled once per image size,
+    chunk and neighbour count, not once per room)."""
+    return jax.jit(jax.vmap(partial(plane_sweep, window=window), in_axes=(0, 0, 0, 0, None, None)))
+
+
 def _grey(images: np.ndarray) -> np.ndarray:
-    return images.astype(np.float64) @ np.array([0.299, 0.587, 0.114]) / 255.0
+    """Grey levels in ``[0, 1]``, float32 (the sweep runs in float32: image noise is far
+    above its rounding, and it halves the time on a CPU)."""
+    return (images.astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)) / 255.0
 
 
 def densify_depth(images: np.ndarray, T_wc: np.ndarray, K: np.ndarray, sparse: np.ndarray,
-                  options: SweepOptions = SweepOptions()) -> Tuple[np.ndarray, np.ndarray]:
+                  options: SweepOptions = SweepOptions(), targets: Optional[np.ndarray] = None
+                  ) -> Tuple[np.ndarray, np.ndarray]:
     """Dense depth and confidence for ``(F, H, W, 3)`` uint8 frames with poses ``T_wc``.
 
     ``T_wc`` ``(F, 4, 4)`` camera-to-room (NaN for frames that did not register: their
     depth and confidence stay 0), ``K`` at the images' resolution, ``sparse``
     ``(F, H, W)`` triangulated depths (0 = none), which set the swept range and are kept.
+    ``targets`` (``(F,)`` bool, default all): the frames to densify; the others keep
+    their sparse depth (all registered frames still serve as neighbour views).
     """
     f, h, w, _ = images.shape
     reg = np.isfinite(T_wc).all(axis=(1, 2))
@@ -144,15 +159,19 @@ def densify_depth(images: np.ndarray, T_wc: np.ndarray, K: np.ndarray, sparse: n
     lo, hi = np.percentile(vals, 2) * 0.8, np.percentile(vals, 98) * 1.25
     depths = 1.0 / np.linspace(1.0 / lo, 1.0 / hi, options.planes)
     n = min(options.neighbours, regs.size - 1)
+    allreg = regs
     grey = _grey(images)
     T_cw = np.linalg.inv(np.where(reg[:, None, None], T_wc, np.eye(4)))
+    if targets is not None:
+        regs = regs[np.asarray(targets, bool)[regs]]
+        if regs.size == 0:
+            return depth, conf
     nb_idx = np.zeros((regs.size, n), np.int64)
     for k, r in enumerate(regs):
-        others = regs[regs != r]
+        others = allreg[allreg != r]
         nb_idx[k] = others[np.argsort(np.abs(others - r), kind="stable")[:n]]
     T_nr = T_cw[nb_idx] @ T_wc[regs][:, None]
-    sweep = jax.jit(jax.vmap(partial(plane_sweep, window=options.window),
-                             in_axes=(0, 0, 0, 0, None, None)))
+    sweep = _batched_sweep(options.window)
     # Pad to whole chunks (one compiled shape); padded rows have no valid neighbour.
     m = regs.size
     pad = (-m) % options.chunk
@@ -163,8 +182,9 @@ def densify_depth(images: np.ndarray, T_wc: np.ndarray, K: np.ndarray, sparse: n
     out_d, out_c = [], []
     for s in range(0, rows.size, options.chunk):
         sl = slice(s, s + options.chunk)
-        d, c = sweep(jnp.asarray(grey[rows[sl]]), jnp.asarray(grey[nb[sl]]), jnp.asarray(T_nr[sl]),
-                     jnp.asarray(np.repeat(ok[sl, None], n, 1)), jnp.asarray(K), jnp.asarray(depths))
+        d, c = sweep(jnp.asarray(grey[rows[sl]]), jnp.asarray(grey[nb[sl]]), jnp.asarray(T_nr[sl], jnp.float32),
+                     jnp.asarray(np.repeat(ok[sl, None], n, 1)), jnp.asarray(K, jnp.float32),
+                     jnp.asarray(depths, jnp.float32))
         out_d.append(np.asarray(d))
         out_c.append(np.asarray(c))
     dd, cc = np.concatenate(out_d)[:m], np.concatenate(out_c)[:m]

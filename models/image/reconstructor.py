@@ -42,6 +42,7 @@ from lexisg_jax.errors import LexisgError
 from lexisg_jax.protocols import PairEstimate, RoomReconstruction, check_frame_ids, check_images
 from lexisg_jax.sim3 import Sim3
 
+from .densify import SweepOptions
 from .motion import check_rotation_only
 from .pairs import DepthCache, PairOptions, estimate_pairs
 from .sfm import SfmOptions, SfmResult, camera_matrix, run_sfm
@@ -79,10 +80,18 @@ class ImageFrontendConfig:
     """Fewest registered frames for a room (smaller batches need all frames)."""
     min_registered_share: float = 0.5
     """Smallest share of the batch that must register."""
-    depth_max_side: int = 320
+    depth_max_side: int = 160
     """Depth maps (and their intrinsics) at most this many pixels on the long side."""
     densify: bool = True
     """Fill depth by plane-sweep stereo (else only the sparse triangulated pixels)."""
+    sweep: SweepOptions = SweepOptions()
+    """Plane-sweep settings (planes, neighbour views, window)."""
+    densify_max_frames: Optional[int] = 8
+    """Densify at most this many frames of a batch (None: all): the first and last
+    ``densify_ends`` (the frames transition edges and room-scale ratios read) and the
+    rest evenly spaced. The others keep their triangulated depth only (confidence 0
+    elsewhere). The plane sweep is the front-end's costliest step on a CPU."""
+    densify_ends: int = 3
     on_failure: str = "nan"
     """``"nan"``: return a non-finite result (protocol); ``"raise"``: raise the reason."""
     sfm: SfmOptions = SfmOptions()
@@ -235,7 +244,8 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
         from .densify import densify_depth
 
         small = np.stack([_resize(im, ow, oh) for im in rgb]) if step > 1 else rgb
-        depth, conf = densify_depth(small, T, Kout, sparse)
+        depth, conf = densify_depth(small, T, Kout, sparse, config.sweep,
+                                     _densify_targets(f, config.densify_max_frames, config.densify_ends))
     # Points: the triangulated ones, owned by their first observing frame.
     pframe = np.full(len(pts), f, np.int64)
     np.minimum.at(pframe, res.obs_point, res.obs_frame)
@@ -248,6 +258,19 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
         warnings.warn(notes[-1], ImageFrontendWarning, stacklevel=2)
     recon = _result(ids, T, depth, Kout, conf, pts, res.colors, pframe, pconf, dtype)
     return recon, RoomReport("ok", "", res.registered, res.support, tuple(notes), res.K)
+
+
+def _densify_targets(f: int, max_frames: Optional[int], ends: int) -> Optional[np.ndarray]:
+    """``(F,)`` bool of the frames to densify (None: all)."""
+    if max_frames is None or f <= max_frames:
+        return None
+    out = np.zeros(f, bool)
+    e = min(ends, max_frames // 2)
+    out[:e] = out[f - e:] = True
+    rest = max_frames - 2 * e
+    if rest > 0:
+        out[np.linspace(e, f - e - 1, rest).round().astype(int)] = True
+    return out
 
 
 def _resize(image: np.ndarray, width: int, height: int) -> np.ndarray:

@@ -34,11 +34,17 @@ __all__ = ["SfmOptions", "SfmResult", "camera_matrix", "epipolar_support", "run_
 class SfmOptions:
     """Settings of one structure-from-motion call."""
 
-    max_features: int = 4096
+    max_features: int = 1024
     """SIFT features per image."""
-    exhaustive_max: int = 60
-    """Exhaustive matching up to this many frames, sequential matching above."""
-    sequential_overlap: int = 12
+    first_octave: int = 0
+    """SIFT's first octave: 0 starts at the input resolution (-1, COLMAP's default,
+    doubles the image first: about 4x the extraction time for a few more small-scale
+    features, which 320 x 240 frames do not need)."""
+    exhaustive_max: int = 24
+    """Exhaustive matching up to this many frames, sequential matching above (a room
+    batch is an ordered walk: beyond a few dozen frames, exhaustive pairs cost more
+    than they add)."""
+    sequential_overlap: int = 10
     """Neighbours matched per frame by sequential matching."""
     min_inliers: int = 15
     """Geometric-verification inliers for a pair, and 2D-3D inliers to register a frame."""
@@ -48,11 +54,15 @@ class SfmOptions:
     """Refine the focal length(s) in bundle adjustment."""
     equalize: bool = False
     """Contrast-limited histogram equalisation before SIFT (helps dim indoor frames)."""
-    trials: int = 3
+    trials: int = 2
     """Incremental-mapping runs at most (new seed, half the initial triangulation angle
     each); the model with most registered frames, then best support, wins."""
     good_support: float = 0.95
     """Stop trying once every frame is registered and this share of matches is explained."""
+    ba_global_iterations: int = 30
+    """Ceres iterations of each global bundle adjustment (COLMAP: 50)."""
+    ba_local_iterations: int = 15
+    """Ceres iterations of each local bundle adjustment (COLMAP: 25)."""
     num_threads: int = 1
     seed: int = 0
 
@@ -179,6 +189,7 @@ def _run_sfm(images: np.ndarray, K: np.ndarray, options: SfmOptions) -> SfmResul
         extract = pycolmap.FeatureExtractionOptions()
         extract.num_threads = options.num_threads
         extract.sift.max_num_features = options.max_features
+        extract.sift.first_octave = options.first_octave
         cpu = pycolmap.Device.cpu
         pycolmap.set_random_seed(options.seed)
         pycolmap.extract_features(db_path, img_dir, image_names=names,
@@ -227,6 +238,8 @@ def _mapper_options(options: SfmOptions, trial: int) -> "pycolmap.IncrementalPip
     mapper.ba_refine_focal_length = options.refine_focal
     mapper.ba_refine_principal_point = False
     mapper.ba_refine_extra_params = False
+    mapper.ba_global_max_num_iterations = options.ba_global_iterations
+    mapper.ba_local_max_num_iterations = options.ba_local_iterations
     # Each further trial halves the initial pair's triangulation angle (small rooms
     # walked forward rarely have a 16-degree pair; COLMAP's own relaxing stops early).
     mapper.mapper.init_min_tri_angle = options.init_min_tri_angle / 2 ** trial
