@@ -61,6 +61,11 @@ SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_thr
 
 #: Front-end name -> "module:factory" (imported only when asked for).
 SIMULATED = "simulated"
+#: The image-only front end (entry point of that name): the default of run and demo.
+IMAGE = "image"
+FRONT_ENDS = (IMAGE, SIMULATED)
+#: Frames per room batch with the image front end (COLMAP's cost grows with the batch).
+IMAGE_BATCH = 24
 
 
 class UserError(LexisgError):
@@ -116,7 +121,8 @@ def _add_mapper_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("mapper")
     g.add_argument("--mode", choices=("rooms", "sliding_window"), default="rooms",
                    help="LEXI-SG rooms (default) or the sliding-window baseline")
-    g.add_argument("--batch-size", type=_positive_int, default=60, help="frames per reconstruction (paper: 60)")
+    g.add_argument("--batch-size", type=_positive_int, default=None,
+                   help=f"frames per reconstruction (paper: 60; default 60, the image front end {IMAGE_BATCH})")
     g.add_argument("--window", type=_positive_int, default=30, help="sliding-window size (baseline only)")
     g.add_argument("--no-loop-closure", action="store_true", help="disable loop closure")
     g.add_argument("--min-room-length", type=_positive_int, default=None,
@@ -147,14 +153,18 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
 
-    d = sub.add_parser("demo", help="synthetic apartment -> dataset -> map (simulated front end) -> outputs + metrics")
+    d = sub.add_parser("demo", help="synthetic apartment -> dataset -> map (image-only front end by default) -> outputs + metrics")
     d.add_argument("--out", default="lexisg_demo", help="output folder (default ./lexisg_demo); the rendered "
                    "dataset goes to OUT/dataset/ ('lexisg eval OUT' scores against it)")
     d.add_argument("--rooms", type=_positive_int, default=4, help="rooms besides the corridor (3..12, default 4)")
     d.add_argument("--seed", type=int, default=1)
-    d.add_argument("--width", type=_positive_int, default=160)
-    d.add_argument("--height", type=_positive_int, default=120)
-    d.add_argument("--fps", type=float, default=6.0, help="walkthrough frame rate (frames per second of walking)")
+    d.add_argument("--width", type=_positive_int, default=None, help="default 320 (image front end), 160 (simulated)")
+    d.add_argument("--height", type=_positive_int, default=None, help="default 240 (image front end), 120 (simulated)")
+    d.add_argument("--fps", type=float, default=None,
+                   help="walkthrough frame rate (frames per second of walking; default 3 image, 6 simulated)")
+    d.add_argument("--front-end", choices=FRONT_ENDS, default=IMAGE,
+                   help="image (default): map the rendered pixels with the image-only front end (objects from the "
+                        "simulated segmenter); simulated: the simulated reconstructor, cues and segmenter")
     d.add_argument("--baseline", action="store_true", help="also run the sliding-window baseline and compare ATE")
     d.add_argument("--rerun", action="store_true", help="also write a rerun recording (needs rerun-sdk)")
     _add_simulation_options(d)
@@ -164,8 +174,17 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="map a dataset folder, an image folder or a video")
     r.add_argument("input", help="lexisg-rgbd dataset folder, image folder or video file")
     r.add_argument("--out", required=True, help="output folder")
+    r.add_argument("--front-end", choices=FRONT_ENDS, default=IMAGE,
+                   help="image (default): classical multi-view geometry, nothing downloaded; simulated: needs a "
+                        "dataset's ground truth. --reconstructor/--cues/--segmenter override it per role")
+    r.add_argument("--fov", type=float, default=None,
+                   help="horizontal field of view in degrees when the intrinsics are unknown (image front end; default 60)")
+    r.add_argument("--intrinsics", default=None, metavar="FILE",
+                   help="camera intrinsics: JSON with fx, fy, cx, cy, or text with 4 numbers or a 3x3 matrix "
+                        "(image front end; a dataset folder's own intrinsics.json is used otherwise)")
     for role, default in (("reconstructor", None), ("cues", None), ("segmenter", None)):
-        r.add_argument(f"--{role}", default=default, help=f"{role} front end by name ('{SIMULATED}' or a model name)")
+        r.add_argument(f"--{role}", default=default,
+                       help=f"{role} front end by name ('{IMAGE}', '{SIMULATED}' or a model name)")
         r.add_argument(f"--{role}-opt", action="append", default=[], metavar="KEY=VALUE",
                        help=f"option for the {role}'s from_local (repeatable), e.g. checkpoint=PATH")
     r.add_argument("--simulated-source", default=None, metavar="DATASET",
@@ -203,10 +222,14 @@ def build_parser() -> argparse.ArgumentParser:
 # --- helpers ---------------------------------------------------------------------------
 
 
-def _mapper_config(args: argparse.Namespace, fps: Optional[float] = None) -> Any:
+def _mapper_config(args: argparse.Namespace, fps: Optional[float] = None, image: bool = False) -> Any:
     """The MapperConfig of the options; with ``fps`` (the demo) the frame counts of the
-    room cut default to fixed walking times instead of fixed frame counts."""
+    room cut default to fixed walking times instead of fixed frame counts. ``image``:
+    the image front end's default batch size."""
     from .mapper.config import MapperConfig
+
+    if args.batch_size is None:
+        args.batch_size = IMAGE_BATCH if image else 60
 
     persistence = args.persistence or (max(3, round(1.3 * fps)) if fps else 8)
     min_room = args.min_room_length or (max(10, round(4.2 * fps)) if fps else 25)
@@ -264,6 +287,40 @@ def _simulated() -> Any:
         return load_front_end_entry(SIMULATED)
     except (LexisgError, ImportError) as err:
         raise UserError(f"the simulated front end is not available ({err})") from None
+
+
+def _image_front_end(intrinsics: Any = None, fov: Optional[float] = None) -> Any:
+    """The image-only front end (entry point ``image``): reconstructor, cue encoder,
+    ``segmenter_note``. ``intrinsics`` ``(fx, fy, cx, cy)`` or None (then ``fov``)."""
+    if IMAGE not in front_end_entry_points():
+        raise UserError("the image front end is not installed (its 'image' entry point is missing): "
+                        "pip install -e '.[image]' in the project folder")
+    try:
+        module = load_front_end_entry(IMAGE)
+        return module.make_image_frontend(intrinsics=intrinsics, fov_deg=fov)
+    except ImportError as err:
+        raise UserError(f"the image front end needs pycolmap ({err}): pip install 'lexisg_jax[image]'") from None
+
+
+def _image_intrinsics(args: argparse.Namespace, stream: Any) -> Tuple[Any, str]:
+    """Intrinsics for the image front end and a line saying where they came from."""
+    if args.intrinsics is not None:
+        from .io.intrinsics_file import read_intrinsics
+
+        k = read_intrinsics(args.intrinsics)
+        return k, f"intrinsics from {args.intrinsics}: fx {k[0]:g}, fy {k[1]:g}, cx {k[2]:g}, cy {k[3]:g}"
+    cam = getattr(stream, "camera", None)
+    if cam is not None:
+        return (cam.fx, cam.fy, cam.cx, cam.cy), "intrinsics from the dataset's intrinsics.json"
+    fov = 60.0 if args.fov is None else args.fov
+    return None, (f"intrinsics unknown: focal length from a {fov:g} degree horizontal field of view "
+                  f"({'--fov' if args.fov is not None else 'default; set --fov or --intrinsics'}), refined by bundle adjustment")
+
+
+def _failure_reason(result: Any) -> str:
+    """The first failed room's reason, for the one-line error when no room was mapped."""
+    failed = result.failed_rooms()
+    return f": {failed[0].reason}" if failed else ""
 
 
 def _print(msg: str = "") -> None:
@@ -428,13 +485,20 @@ def _write_metrics(out: Path, metrics: Dict[str, Any]) -> None:
 def cmd_demo(args: argparse.Namespace) -> int:
     import importlib.util
 
-    missing = [pkg for mod, pkg in (("matplotlib", "matplotlib"), ("embreex", "embreex"))
-               if importlib.util.find_spec(mod) is None]
+    needed = (("matplotlib", "matplotlib"), ("embreex", "embreex"))
+    if args.front_end == IMAGE:
+        needed += (("pycolmap", "pycolmap"),)
+    missing = [pkg for mod, pkg in needed if importlib.util.find_spec(mod) is None]
     if missing:
         raise UserError(f"missing package(s) {', '.join(missing)} for the demo's renderer and pictures: "
                         f"pip install {' '.join(missing)}")
     if not 3 <= args.rooms <= 12:
         raise UserError(f"--rooms {args.rooms}: must be between 3 and 12")
+    image = args.front_end == IMAGE
+    # The image front end needs pixels enough for SIFT; fewer frames keep the demo short.
+    args.width = args.width or (320 if image else 160)
+    args.height = args.height or (240 if image else 120)
+    args.fps = (3.0 if image else 6.0) if args.fps is None else args.fps
     if args.width < 16 or args.height < 12:
         raise UserError("--width/--height: images must be at least 16 x 12 pixels")
     if not args.fps > 0:
@@ -453,15 +517,23 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from .synthetic.world import WorldConfig, make_world
     from .viz import log_rerun
 
-    cfg = _mapper_config(args, fps=args.fps)
+    cfg = _mapper_config(args, fps=args.fps, image=image)
     t_start = time.perf_counter()
     progress = not args.no_progress
-    _print("LEXI-SG demo on a SIMULATED front end: a procedural apartment rendered by ray casting; the")
-    _print("reconstructor, cue encoder and segmenter are simulations derived from ground truth with")
-    _print("model-like noise (models/simulated.py), NOT learned models. Numbers below are simulated results.")
+    if image:
+        _print("LEXI-SG demo on the IMAGE-ONLY front end: a procedural apartment rendered by ray casting (SIMULATED")
+        _print("world); rooms and geometry come from its pixels alone (COLMAP structure from motion per room,")
+        _print("plane-sweep depth, pixel-novelty room cues, nothing downloaded). Objects come from the SIMULATED")
+        _print("segmenter (ground-truth instance masks with noise, models/simulated.py): no weight-free")
+        _print("open-vocabulary segmenter exists. Scores are against the simulated world's ground truth.")
+    else:
+        _print("LEXI-SG demo on a SIMULATED front end: a procedural apartment rendered by ray casting; the")
+        _print("reconstructor, cue encoder and segmenter are simulations derived from ground truth with")
+        _print("model-like noise (models/simulated.py), NOT learned models. Numbers below are simulated results.")
     ground_truth_use = getattr(_simulated(), "GROUND_TRUTH_USE", None)
     if ground_truth_use:
-        _print(f"What it takes from ground truth: {ground_truth_use}")
+        _print(("What the simulated segmenter takes from ground truth: " if image else "What it takes from ground truth: ")
+               + ground_truth_use)
     world = make_world(WorldConfig(seed=args.seed, plan=FloorPlanConfig(n_rooms=args.rooms)))
     walk = plan_walkthrough(world, WalkthroughConfig(seed=args.seed, revisits=1, fps=args.fps))
     camera = PinholeCamera.from_fov(args.width, args.height, 90.0)
@@ -478,17 +550,26 @@ def cmd_demo(args: argparse.Namespace) -> int:
     fe, recon, note = _simulated_front_end(seq, args)
     if note:
         _print(note)
-    result = map_sequence(seq, recon, fe.cue_encoder, fe.segmenter, cfg, timestamps=ds.timestamps,
-                          progress=progress)
+    cues, injected = fe.cue_encoder, recon.injected
+    if image:
+        image_fe = _image_front_end((camera.fx, camera.fy, camera.cx, camera.cy))
+        recon, cues, injected = image_fe.reconstructor, image_fe.cue_encoder, ()
+    label = "IMAGE-ONLY front end, simulated world" if image else "SIMULATED front end"
+    result = map_sequence(seq, recon, cues, fe.segmenter, cfg, timestamps=ds.timestamps, progress=progress)
     if not result.live_rooms():
-        _print("\n".join(_summary(result, injected=recon.injected)))
-        sys.stderr.write("lexisg: no room could be reconstructed\n")
+        _print("\n".join(_summary(result, injected=injected)))
+        sys.stderr.write(f"lexisg demo: error: no room could be reconstructed{_failure_reason(result)}\n")
         return EXIT_NO_MAP
-    scores, written, figs = _finish(result, out, ds, progress, "SIMULATED front end")
-    metrics: Dict[str, Any] = {"simulated": True, "frames": n, "lexisg": None if scores is None else scores.as_dict()}
-    lines = _summary(result, scores, injected=recon.injected)
+    scores, written, figs = _finish(result, out, ds, progress, label)
+    metrics: Dict[str, Any] = {"simulated": True, "front_end": args.front_end, "frames": n,
+                               "lexisg": None if scores is None else scores.as_dict()}
+    lines = _summary(result, scores, injected=injected)
+    if image:
+        lines.insert(1, "  (objects from the SIMULATED segmenter: the image-only front end has no segmenter)")
     if args.baseline:
-        base = map_sequence(seq, recon, fe.cue_encoder, None, sliding_window_config(cfg), timestamps=ds.timestamps,
+        if image:
+            cues.reset()
+        base = map_sequence(seq, recon, cues, None, sliding_window_config(cfg), timestamps=ds.timestamps,
                             progress=progress)
         bs = score_map(base, ds.timestamps, ds.poses_c2w)
         metrics["sliding_window"] = bs.as_dict()
@@ -498,7 +579,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         lines.append("rerun recording: " + (str(out / "map.rrd") if ok else "skipped (pip install rerun-sdk)"))
     _write_metrics(out, metrics)
     _print("")
-    _print("== LEXI-SG demo summary (SIMULATED front end) ==")
+    _print(f"== LEXI-SG demo summary ({label}) ==")
     for line in lines:
         _print(line)
     _print(_outputs_line(out, written, figs, extra=["dataset/"]))
@@ -511,16 +592,32 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .io.frame_scan import scan_input
 
     roles = ("reconstructor", "cues", "segmenter")
-    if args.reconstructor is None:
-        raise UserError("--reconstructor: required (a model name, or 'simulated' for a dataset folder)")
+    if args.reconstructor is None:  # the front end's models, unless named per role
+        args.reconstructor = args.front_end
+        if args.cues is None and args.mode == "rooms":
+            args.cues = args.front_end
+        if args.segmenter is None and args.front_end == SIMULATED:
+            args.segmenter = SIMULATED
     if args.mode == "rooms" and args.cues is None:
         raise UserError("--cues: required in rooms mode (transition cues); or use --mode sliding_window")
+    if args.segmenter == IMAGE:
+        raise UserError("--segmenter image: the image front end has no segmenter (no weight-free "
+                        "open-vocabulary segmenter exists); name a segmenter model or leave it out")
     known = front_end_entry_points()
     for role in roles:
         name = getattr(args, role)
-        if name is not None and name != SIMULATED and name not in known:
-            models = sorted(n for n in known if n != SIMULATED)
-            raise UserError(f"--{role} {name}: unknown front end; choose from {SIMULATED}, {', '.join(models)}")
+        if name is not None and name not in (SIMULATED, IMAGE) and name not in known:
+            models = sorted(n for n in known if n not in (SIMULATED, IMAGE))
+            raise UserError(f"--{role} {name}: unknown front end; choose from {IMAGE}, {SIMULATED}, {', '.join(models)}")
+    uses_image = IMAGE in (args.reconstructor, args.cues)
+    if args.fov is not None and not 1.0 <= args.fov <= 179.0:
+        raise UserError(f"--fov {args.fov}: outside [1, 179] degrees")
+    if (args.fov is not None or args.intrinsics is not None) and not uses_image:
+        raise UserError("--fov/--intrinsics: only used by the image front end")
+    if args.intrinsics is not None:
+        from .io.intrinsics_file import read_intrinsics
+
+        read_intrinsics(args.intrinsics)  # a bad file is reported before anything loads
     src = Path(args.input)
     simulated = [role for role in roles if getattr(args, role) == SIMULATED]
     found = scan_input(src, ground_truth_frames=bool(simulated) and args.simulated_source is None)
@@ -543,16 +640,26 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .io.dataset import Dataset, VideoFile, load_dataset, open_rgb_stream
     from .mapper.batch import map_sequence
 
-    cfg = _mapper_config(args)
+    cfg = _mapper_config(args, image=uses_image)
     stream = open_rgb_stream(src)
     if isinstance(stream, VideoFile):
         stream = VideoFile(src, stride=args.stride, max_frames=args.max_frames)
     fronts: Dict[str, Any] = {}
-    sim_fe = recon_log = None
+    sim_fe = recon_log = image_fe = None
+    if uses_image:
+        intrinsics, where = _image_intrinsics(args, stream)
+        image_fe = _image_front_end(intrinsics, args.fov)
+        _print(f"front end: image-only (COLMAP structure from motion per room, plane-sweep depth, pixel-novelty "
+               f"room cues; nothing downloaded); {where}")
+        if args.segmenter is None and not args.no_objects:
+            _print(image_fe.segmenter_note)
     for role in roles:
         name = getattr(args, role)
         if name is None:
             fronts[role] = None
+            continue
+        if name == IMAGE:
+            fronts[role] = {"reconstructor": image_fe.reconstructor, "cues": image_fe.cue_encoder}[role]
             continue
         if name == SIMULATED:
             if sim_fe is None:
@@ -574,7 +681,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     injected = recon_log.injected if recon_log is not None else ()
     if not result.live_rooms():
         _print("\n".join(_summary(result, injected=injected)))
-        sys.stderr.write("lexisg: no room could be reconstructed\n")
+        sys.stderr.write(f"lexisg run: error: no room could be reconstructed{_failure_reason(result)}\n")
         return EXIT_NO_MAP
     gt = stream if isinstance(stream, Dataset) else None
     label = "SIMULATED front end" if simulated else "no ground truth" if gt is None else src.name

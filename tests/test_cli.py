@@ -88,7 +88,7 @@ def test_optimize_prints_cost_before_and_after_and_writes_a_readable_graph(capsy
 @pytest.mark.slow
 def test_small_demo_writes_outputs_and_pictures(capsys, tmp_path):
     out = tmp_path / "demo"
-    code = main(["demo", "--out", str(out), "--rooms", "3", "--width", "64", "--height", "48", "--fps", "3",
+    code = main(["demo", "--out", str(out), "--front-end", "simulated", "--rooms", "3", "--width", "64", "--height", "48", "--fps", "3",
                  "--no-progress"])
     text = capsys.readouterr().out
     assert code == EXIT_OK

@@ -29,7 +29,8 @@ def _no_disk_cache(monkeypatch):
     monkeypatch.setenv("LEXISG_JAX_CACHE", "off")
 
 
-DEMO = ["--rooms", "3", "--width", "64", "--height", "48", "--fps", "3", "--noise", "zero", "--no-progress"]
+DEMO = ["--front-end", "simulated", "--rooms", "3", "--width", "64", "--height", "48", "--fps", "3", "--noise", "zero",
+        "--no-progress"]
 
 
 @pytest.fixture(scope="module")

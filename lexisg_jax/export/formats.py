@@ -30,6 +30,10 @@ __all__ = ["openlex3d_triplet", "write_keyframes_tum", "write_openlex3d", "write
 
 def _write_cloud(path: Path, points: onp.ndarray, colors: onp.ndarray | None = None) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
+    if len(points) == 0:  # a room with no 3D points (e.g. rotation only): a valid empty PLY
+        path.write_text("ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\n"
+                        "property float z\nend_header\n", encoding="ascii")
+        return
     cols = None
     if colors is not None and len(colors):
         rgb = onp.clip(onp.rint(onp.asarray(colors) * 255.0), 0, 255).astype(onp.uint8)

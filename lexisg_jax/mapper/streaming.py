@@ -136,6 +136,49 @@ def _cue_step(
 _subsample = jax.jit(subsample_segment, static_argnames=("max_size",))
 
 
+# --- frames a reconstruction leaves unregistered (non-finite pose) ---------------------
+MIN_REGISTERED_FRAMES = 2
+
+
+def _finite_but_poses(recon: RoomReconstruction) -> bool:
+    """Every field finite except some frames' poses (frames the model did not register)."""
+    poses = onp.asarray(recon.poses.wxyz_xyz_logs)
+    fields = (recon.depth, recon.intrinsics, recon.confidence, recon.points, recon.point_colors,
+              recon.point_confidence)
+    return bool(onp.isfinite(poses).all(axis=-1).any()) and all(bool(onp.isfinite(onp.asarray(x)).all())
+                                                                 for x in fields)
+
+
+def _registered_only(record: RoomRecord, recon: RoomReconstruction) -> Tuple[Optional[RoomReconstruction], str]:
+    """Drop the frames whose pose is not finite from ``record`` and ``recon`` (they get
+    no keyframe pose, points or pairs: marked by their absence, never invented);
+    re-anchored on the first kept frame. Fails below ``MIN_REGISTERED_FRAMES``."""
+    poses = onp.asarray(recon.poses.wxyz_xyz_logs)
+    keep = onp.isfinite(poses).all(axis=-1)
+    if keep.all():
+        return recon, ""
+    if keep.sum() < MIN_REGISTERED_FRAMES:
+        return None, f"too few registered frames: {int(keep.sum())} of {keep.size}"
+    idx = onp.flatnonzero(keep)
+    new_index = onp.cumsum(keep) - 1
+    pf = onp.asarray(recon.point_frame)
+    owned = keep[pf] if pf.size else onp.zeros(0, bool)
+    take = lambda x: jnp.asarray(onp.asarray(x)[idx])  # noqa: E731
+    sub = RoomReconstruction.reanchored(
+        frame_ids=take(recon.frame_ids), poses=Sim3(wxyz_xyz_logs=take(recon.poses.wxyz_xyz_logs)),
+        depth=take(recon.depth), intrinsics=take(recon.intrinsics), confidence=take(recon.confidence),
+        points=jnp.asarray(onp.asarray(recon.points)[owned]),
+        point_colors=jnp.asarray(onp.asarray(recon.point_colors)[owned]),
+        point_frame=jnp.asarray(new_index[pf[owned]], jnp.int32),
+        point_confidence=jnp.asarray(onp.asarray(recon.point_confidence)[owned]))
+    record.frame_ids = record.frame_ids[idx]
+    record.images = record.images[idx]
+    if record.features is not None:
+        record.features = record.features[idx]
+    record.reason = f"{int((~keep).sum())} of {keep.size} frames did not register (dropped)"
+    return sub, ""
+
+
 @jax.jit
 def _edge_core(poses_i, poses_j, p_idx, q_idx, pairs, params):
     return estimate_transition_edge(poses_i, poses_j, p_idx, q_idx, pairs, params)
@@ -456,7 +499,8 @@ class StreamingMapper:
         self._segment_index += 1
         self._finalise_room(record)
 
-    def _reconstruct(self, images: onp.ndarray, ids: onp.ndarray) -> Tuple[Optional[RoomReconstruction], str]:
+    def _reconstruct(self, images: onp.ndarray, ids: onp.ndarray,
+                     allow_unregistered: bool = False) -> Tuple[Optional[RoomReconstruction], str]:
         try:
             with self._front_end():
                 recon = self.reconstructor.reconstruct(jnp.asarray(images), jnp.asarray(ids, jnp.int32))
@@ -466,6 +510,8 @@ class StreamingMapper:
             return None, f"reconstructor returned {type(recon).__name__}, not a RoomReconstruction"
         if not onp.array_equal(onp.asarray(recon.frame_ids), ids):
             return None, "reconstructor returned other frame_ids than it was given"
+        if allow_unregistered and _finite_but_poses(recon):
+            return recon, ""
         if not recon.is_finite():
             try:
                 recon.check_finite()
@@ -496,7 +542,9 @@ class StreamingMapper:
 
     def _finalise_room(self, record: RoomRecord) -> None:
         self.rooms.append(record)
-        recon, reason = self._reconstruct(record.images, record.frame_ids)
+        recon, reason = self._reconstruct(record.images, record.frame_ids, allow_unregistered=True)
+        if recon is not None:
+            recon, reason = _registered_only(record, recon)
         if recon is None:
             record.status = RoomStatus.FAILED
             record.reason = reason

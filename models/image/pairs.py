@@ -42,7 +42,9 @@ class PairOptions:
     min_parallax_deg: float = 1.0
     """Median triangulation angle below which the translation is not observable."""
     ratio: float = 0.8
-    max_features: int = 4096
+    max_features: int = 1024
+    first_octave: int = 0
+    """SIFT from the input resolution (see :class:`.sfm.SfmOptions`)."""
 
 
 def image_digest(image: np.ndarray) -> str:
@@ -78,10 +80,28 @@ class DepthCache:
         return self._items.get(image_digest(image))
 
 
-def _sift(grey: np.ndarray, max_features: int) -> Tuple[np.ndarray, np.ndarray]:
+_FEATURES: "OrderedDict[Tuple[str, int, int], Tuple[np.ndarray, np.ndarray]]" = OrderedDict()
+
+
+def _sift(grey: np.ndarray, max_features: int, first_octave: int = 0) -> Tuple[np.ndarray, np.ndarray]:
+    """Keypoints and descriptors of one grey image (the last 64 images' are kept: a
+    transition edge pairs each boundary frame with several frames of the other room)."""
+    key = (image_digest(grey), int(max_features), int(first_octave))
+    if key in _FEATURES:
+        _FEATURES.move_to_end(key)
+        return _FEATURES[key]
+    out = _extract(grey, max_features, first_octave)
+    _FEATURES[key] = out
+    while len(_FEATURES) > 64:
+        _FEATURES.popitem(last=False)
+    return out
+
+
+def _extract(grey: np.ndarray, max_features: int, first_octave: int) -> Tuple[np.ndarray, np.ndarray]:
     opts = pycolmap.FeatureExtractionOptions()
     opts.num_threads = 1
     opts.sift.max_num_features = max_features
+    opts.sift.first_octave = first_octave
     extractor = pycolmap.FeatureExtractor.create(opts, pycolmap.Device.cpu)
     kp, desc = extractor.extract_from_uint8_array(np.ascontiguousarray(grey))
     xy = np.asarray(pycolmap.keypoints_to_matrix(kp), np.float64).reshape(-1, 4)[:, :2] - 0.5
@@ -142,8 +162,8 @@ def estimate_pair(img_p: np.ndarray, img_q: np.ndarray, cache: DepthCache,
         return nan, 0.0, "room depth unknown for a frame of the pair (not reconstructed here)"
     K = dp[3]  # the camera is shared; p's room refined it
     gp, gq = (cv2.cvtColor(i, cv2.COLOR_RGB2GRAY) for i in (img_p, img_q))
-    xp, desc_p = _sift(gp, options.max_features)
-    xq, desc_q = _sift(gq, options.max_features)
+    xp, desc_p = _sift(gp, options.max_features, options.first_octave)
+    xq, desc_q = _sift(gq, options.max_features, options.first_octave)
     m = _match(desc_p, desc_q, options.ratio)
     if len(m) < options.min_inliers:
         return nan, 0.0, f"too little overlap: {len(m)} matches"

@@ -81,7 +81,9 @@ class ImageFrontendConfig:
     min_registered_share: float = 0.5
     """Smallest share of the batch that must register."""
     depth_max_side: int = 160
-    """Depth maps (and their intrinsics) at most this many pixels on the long side."""
+    """The plane sweep runs at most this many pixels on the long side; its depth is
+    brought back to the input resolution (nearest pixel), where the triangulated
+    pixels keep their own depth. Depth maps and intrinsics are at the input resolution."""
     densify: bool = True
     """Fill depth by plane-sweep stereo (else only the sparse triangulated pixels)."""
     sweep: SweepOptions = SweepOptions()
@@ -195,7 +197,7 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
     K = camera_matrix(w, h, config.intrinsics, config.fov_deg)
     refine = config.intrinsics is None if config.refine_intrinsics is None else config.refine_intrinsics
     oh, ow, step = _output_size(h, w, config.depth_max_side)
-    zeros = np.zeros((f, oh, ow))
+    zeros = np.zeros((f, h, w))
     none3 = np.zeros((0, 3))
 
     def rotation_only(rots: np.ndarray, status: str, message: str):
@@ -203,7 +205,7 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
         T[:, :3, :3] = rots
         T[np.isnan(rots).any(axis=(1, 2))] = np.nan
         reg = np.isfinite(T).all(axis=(1, 2))
-        recon = _result(ids, T, zeros, _scaled_K(K, step), zeros, none3, none3,
+        recon = _result(ids, T, zeros, K, zeros, none3, none3,
                         np.zeros(0, np.int32), np.zeros(0), dtype)
         warnings.warn(message, ImageFrontendWarning, stacklevel=3)
         return recon, RoomReport(status, "", reg, warnings=(message,), K=K)
@@ -225,7 +227,7 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
         if config.on_failure == "raise":
             raise ImageFrontendError(reason)
         nan = np.full((f, 4, 4), np.nan)
-        recon = _result(ids, nan, zeros, _scaled_K(K, step), zeros, none3, none3,
+        recon = _result(ids, nan, zeros, K, zeros, none3, none3,
                         np.zeros(0, np.int32), np.zeros(0), dtype)
         return recon, RoomReport("failed", reason, res.registered, res.support)
     # Room frame: first registered camera; scale: median point depth 1.
@@ -234,18 +236,24 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
     pts = res.points @ np.linalg.inv(res.cam_to_world[anchor])[:3, :3].T + np.linalg.inv(
         res.cam_to_world[anchor])[:3, 3]
     room = dataclasses.replace(res, points=pts)
-    sparse = _sparse_depth(room, T, (oh, ow), step)
+    sparse = _sparse_depth(room, T, (h, w), 1)
     scale = float(np.median(sparse[sparse > 0])) if (sparse > 0).any() else 1.0
     T[:, :3, 3] /= scale
     pts, sparse = pts / scale, sparse / scale
-    Kout = _scaled_K(res.K, step)
+    room = dataclasses.replace(room, points=pts)
     depth, conf = sparse, (sparse > 0).astype(np.float64)
     if config.densify:
         from .densify import densify_depth
 
         small = np.stack([_resize(im, ow, oh) for im in rgb]) if step > 1 else rgb
-        depth, conf = densify_depth(small, T, Kout, sparse, config.sweep,
-                                     _densify_targets(f, config.densify_max_frames, config.densify_ends))
+        sparse_small = _sparse_depth(room, T, (oh, ow), step) if step > 1 else sparse
+        d_s, c_s = densify_depth(small, T, _scaled_K(res.K, step), sparse_small, config.sweep,
+                                 _densify_targets(f, config.densify_max_frames, config.densify_ends))
+        if step > 1:
+            d_s = np.stack([_resize(d, w, h, nearest=True) for d in d_s])
+            c_s = np.stack([_resize(c, w, h, nearest=True) for c in c_s])
+        depth = np.where(sparse > 0, sparse, d_s)
+        conf = np.where(sparse > 0, 1.0, np.minimum(c_s, 0.99))
     # Points: the triangulated ones, owned by their first observing frame.
     pframe = np.full(len(pts), f, np.int64)
     np.minimum.at(pframe, res.obs_point, res.obs_frame)
@@ -256,7 +264,7 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
         missing = np.flatnonzero(~res.registered).tolist()
         notes.append(f"{f - nreg} of {f} frames did not register (batch indices {missing})")
         warnings.warn(notes[-1], ImageFrontendWarning, stacklevel=2)
-    recon = _result(ids, T, depth, Kout, conf, pts, res.colors, pframe, pconf, dtype)
+    recon = _result(ids, T, depth, res.K, conf, pts, res.colors, pframe, pconf, dtype)
     return recon, RoomReport("ok", "", res.registered, res.support, tuple(notes), res.K)
 
 
@@ -273,10 +281,11 @@ def _densify_targets(f: int, max_frames: Optional[int], ends: int) -> Optional[n
     return out
 
 
-def _resize(image: np.ndarray, width: int, height: int) -> np.ndarray:
+def _resize(image: np.ndarray, width: int, height: int, nearest: bool = False) -> np.ndarray:
     import cv2
 
-    return cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)
+    mode = cv2.INTER_NEAREST if nearest else cv2.INTER_AREA
+    return cv2.resize(np.ascontiguousarray(image), (width, height), interpolation=mode)
 
 
 class ImageReconstructor:
