@@ -221,7 +221,7 @@ def test_real_frames_register_and_agree_with_their_poses_and_depth():
     # Depth against the sensor's depth after one scale: triangulated pixels within 5 %,
     # densified pixels mostly within 20 %.
     d, c = np.asarray(recon.depth), np.asarray(recon.confidence)
-    g = depth_gt[:, ::2, ::2]
+    g = depth_gt  # depth maps come at the input resolution
     sparse, dense = (c >= 1.0) & (g > 0), (d > 0) & (c < 1.0) & (g > 0)
     s = np.median(g[sparse] / d[sparse])
     assert s == pytest.approx(np.mean(ratios), rel=0.1)
@@ -268,7 +268,7 @@ def test_real_frames_pair_estimate_links_two_rooms_in_sim3():
     # from the sensor's metric depth of the shared frame 2 in each room.
     assert _angle_deg(pred[:3, :3] / s_pred @ Ta[2][:3, :3].T) < 2.0
     assert np.linalg.norm(pred[:3, 3] - Ta[2][:3, 3]) < 0.1 * np.linalg.norm(Ta[2][:3, 3])
-    g = depth_gt[2, ::2, ::2]
+    g = depth_gt[2]
     metres = []
     for r, k in ((ra, 2), (rb, 0)):
         d, c = np.asarray(r.depth)[k], np.asarray(r.confidence)[k]

@@ -42,9 +42,10 @@ class PairOptions:
     min_parallax_deg: float = 1.0
     """Median triangulation angle below which the translation is not observable."""
     ratio: float = 0.8
-    max_features: int = 1024
-    first_octave: int = 0
-    """SIFT from the input resolution (see :class:`.sfm.SfmOptions`)."""
+    max_features: Optional[int] = None
+    first_octave: Optional[int] = None
+    """None: by image size, as :class:`.sfm.SfmOptions` chooses."""
+    small_side: int = 400
 
 
 def image_digest(image: np.ndarray) -> str:
@@ -162,8 +163,11 @@ def estimate_pair(img_p: np.ndarray, img_q: np.ndarray, cache: DepthCache,
         return nan, 0.0, "room depth unknown for a frame of the pair (not reconstructed here)"
     K = dp[3]  # the camera is shared; p's room refined it
     gp, gq = (cv2.cvtColor(i, cv2.COLOR_RGB2GRAY) for i in (img_p, img_q))
-    xp, desc_p = _sift(gp, options.max_features, options.first_octave)
-    xq, desc_q = _sift(gq, options.max_features, options.first_octave)
+    small = max(gp.shape) <= options.small_side
+    feats = options.max_features or (1024 if small else 2048)
+    octave = options.first_octave if options.first_octave is not None else (0 if small else -1)
+    xp, desc_p = _sift(gp, feats, octave)
+    xq, desc_q = _sift(gq, feats, octave)
     m = _match(desc_p, desc_q, options.ratio)
     if len(m) < options.min_inliers:
         return nan, 0.0, f"too little overlap: {len(m)} matches"

@@ -34,12 +34,16 @@ __all__ = ["SfmOptions", "SfmResult", "camera_matrix", "epipolar_support", "run_
 class SfmOptions:
     """Settings of one structure-from-motion call."""
 
-    max_features: int = 1024
-    """SIFT features per image."""
-    first_octave: int = 0
-    """SIFT's first octave: 0 starts at the input resolution (-1, COLMAP's default,
-    doubles the image first: about 4x the extraction time for a few more small-scale
-    features, which 320 x 240 frames do not need)."""
+    max_features: Optional[int] = None
+    """SIFT features per image; None: 1024 up to ``small_side`` pixels on the long side,
+    else 2048."""
+    first_octave: Optional[int] = None
+    """SIFT's first octave; None: 0 (the input resolution) up to ``small_side`` pixels on
+    the long side, else -1 (COLMAP's default: the image doubled first). Measured: octave 0
+    extracts and matches about 5x faster on 320 x 240 renders with the same registration,
+    while on the real 640 x 480 frames of the benchmark octave 0 gave a wrong 3-frame model
+    (8-23 degree rotation errors) where octave -1 with 2048 features stays within 1 degree."""
+    small_side: int = 400
     exhaustive_max: int = 24
     """Exhaustive matching up to this many frames, sequential matching above (a room
     batch is an ordered walk: beyond a few dozen frames, exhaustive pairs cost more
@@ -54,7 +58,7 @@ class SfmOptions:
     """Refine the focal length(s) in bundle adjustment."""
     equalize: bool = False
     """Contrast-limited histogram equalisation before SIFT (helps dim indoor frames)."""
-    trials: int = 2
+    trials: int = 3
     """Incremental-mapping runs at most (new seed, half the initial triangulation angle
     each); the model with most registered frames, then best support, wins."""
     good_support: float = 0.95
@@ -188,8 +192,9 @@ def _run_sfm(images: np.ndarray, K: np.ndarray, options: SfmOptions) -> SfmResul
         reader = pycolmap.ImageReaderOptions(camera_model=model, camera_params=params)
         extract = pycolmap.FeatureExtractionOptions()
         extract.num_threads = options.num_threads
-        extract.sift.max_num_features = options.max_features
-        extract.sift.first_octave = options.first_octave
+        small = max(h, w) <= options.small_side
+        extract.sift.max_num_features = options.max_features or (1024 if small else 2048)
+        extract.sift.first_octave = options.first_octave if options.first_octave is not None else (0 if small else -1)
         cpu = pycolmap.Device.cpu
         pycolmap.set_random_seed(options.seed)
         pycolmap.extract_features(db_path, img_dir, image_names=names,

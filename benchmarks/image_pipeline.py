@@ -1,0 +1,196 @@
+"""The image-only front-end end to end, beside the simulated one, on seeded synthetic worlds.
+
+Run from the repository root (needs the ``image`` extra)::
+
+    python benchmarks/image_pipeline.py --quick                       # 2 worlds of 3 rooms
+    python benchmarks/image_pipeline.py --scenes 10 --rooms 5         # the many-world run
+
+Per world (seed ``s``: world and walkthrough seeded by ``s``; textured, lit procedural
+apartments rendered by ray casting, i.e. SIMULATED worlds), both front ends map the
+same rendered frames with the same mapper (rooms mode, loop closure on, objects off):
+
+* ``image``: :mod:`models.image` from the pixels alone (COLMAP per room batch of at
+  most 24 frames, plane-sweep depth, pixel-novelty room cues); intrinsics given (the
+  renderer's camera), as a calibrated camera would be;
+* ``simulated``: :mod:`models.simulated` (ground truth with model-like noise), batch 60.
+
+Metrics (``benchmarks/paper_tables.py``'s functions): keyframe ATE RMSE after a Sim(3)
+alignment (evo's method); chamfer distance per GT room (mean over rooms); room
+precision / recall, Hydra's and HOV-SG's variants; for the image front end also the
+share of batch frames that registered and the per-room reconstruction ATE after a
+Sim(3) alignment of that room's poses alone, as a share of the room's diagonal (room of
+most of the batch's frames; median over rooms). Frames/s: stream frames over the wall
+time of the mapping call (front end + mapper; rendering excluded). The ground truth
+scores results only; nothing in the image path reads it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import platform
+import sys
+import time
+import warnings
+from pathlib import Path
+from typing import Any, Dict, List, Optional
+
+import numpy as onp
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import cv2  # noqa: E402,F401  (before pycolmap)
+
+from paper_tables import build_scene, chamfer_rooms, room_metrics, RunResult  # noqa: E402
+
+from lexisg_jax.mapper.batch import map_sequence  # noqa: E402
+from lexisg_jax.mapper.config import MapperConfig  # noqa: E402
+from lexisg_jax.mapper.evaluation import score_map  # noqa: E402
+from models.image.frontend import make_image_frontend  # noqa: E402
+from models.simulated import SimulatedNoise, make_simulated_frontend  # noqa: E402
+
+IMAGE_BATCH = 24
+
+
+def _sim3_rmse(est: onp.ndarray, gt: onp.ndarray) -> float:
+    """RMSE of camera centres after the Umeyama Sim(3) of ``est`` onto ``gt`` (N, 3)."""
+    a, b = est - est.mean(0), gt - gt.mean(0)
+    U, S, Vt = onp.linalg.svd(b.T @ a / len(a))
+    D = onp.eye(3)
+    D[2, 2] = onp.sign(onp.linalg.det(U @ Vt))
+    R = U @ D @ Vt
+    var = (a ** 2).sum(1).mean()
+    s = onp.trace(onp.diag(S) @ D) / var if var > 0 else 0.0
+    e = b - s * a @ R.T
+    return float(onp.sqrt((e ** 2).sum(1).mean()))
+
+
+class RoomLog:
+    """Wraps a reconstructor: per batch, registered frames and room ATE / diagonal."""
+
+    def __init__(self, inner: Any, scene: Any) -> None:
+        self._inner, self._scene = inner, scene
+        self.batches: List[Dict[str, float]] = []
+
+    def reconstruct(self, images, frame_ids):
+        ids = onp.asarray(frame_ids)
+        try:
+            recon = self._inner.reconstruct(images, frame_ids)
+        except Exception:
+            self.batches.append({"frames": len(ids), "registered": 0, "ate_share": onp.nan})
+            raise
+        T = onp.asarray(recon.poses.as_matrix())
+        ok = onp.isfinite(T).all(axis=(1, 2))
+        entry = {"frames": len(ids), "registered": int(ok.sum()), "ate_share": onp.nan}
+        if ok.sum() >= 3:
+            gt = self._scene.walk.poses_c2w[ids[ok]]
+            rid = onp.bincount(onp.asarray(self._scene.walk.room_ids)[ids]).argmax()
+            box = [r for r in self._scene.world.plan.rooms if r.id == rid][0].box(self._scene.world.plan.height)
+            diag = float(onp.linalg.norm(box.extents))
+            entry["ate_share"] = _sim3_rmse(T[ok, :3, 3], gt[:, :3, 3]) / diag
+        self.batches.append(entry)
+        return recon
+
+    def relative_pose(self, images_p, images_q):
+        return self._inner.relative_pose(images_p, images_q)
+
+
+def run_front_end(scene: Any, name: str, base: MapperConfig) -> Dict[str, Any]:
+    t_cam = scene.seq.camera
+    if name == "image":
+        fe = make_image_frontend(intrinsics=(t_cam.fx, t_cam.fy, t_cam.cx, t_cam.cy))
+        rec, cues = RoomLog(fe.reconstructor, scene), fe.cue_encoder
+        cfg = dataclasses.replace(base, max_batch=IMAGE_BATCH)
+    else:
+        fe = make_simulated_frontend(scene.seq, dataclasses.replace(SimulatedNoise(seed=scene.seed), failure_prob=0.0))
+        rec, cues, cfg = fe.reconstructor, fe.cue_encoder, base
+    run = RunResult(name)
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            run.result = map_sequence(scene.images, rec, cues, None, cfg, timestamps=scene.walk.timestamps)
+        except Exception as err:  # a failed run is a table entry, not a crash
+            run.error = f"{type(err).__name__}: {err}"
+    run.seconds = time.perf_counter() - t0
+    out: Dict[str, Any] = {"frames": int(scene.images.shape[0]), "seconds": run.seconds,
+                           "fps": scene.images.shape[0] / run.seconds, "error": run.error}
+    if isinstance(rec, RoomLog):
+        fr = sum(b["frames"] for b in rec.batches)
+        out["registered"] = sum(b["registered"] for b in rec.batches) / fr if fr else 0.0
+        shares = [b["ate_share"] for b in rec.batches if onp.isfinite(b["ate_share"])]
+        out["room_ate_share"] = float(onp.median(shares)) if shares else None
+    if run.result is not None and run.result.live_rooms():
+        run.scores = score_map(run.result, scene.walk.timestamps, scene.walk.poses_c2w)
+        out["ate"] = float(run.scores.ate_rmse)
+        ch = [v[0] for v in chamfer_rooms(scene, run, icp=False).values() if v is not None]
+        out["chamfer"] = float(onp.mean(ch)) if ch else None
+        out.update(room_metrics(scene, run))
+        out["live_rooms"] = len(run.result.live_rooms())
+        out["failed_rooms"] = len(run.result.failed_rooms())
+    return out
+
+
+def _stats(vals: List[Optional[float]], worst: str) -> str:
+    v = onp.array([x for x in vals if x is not None and onp.isfinite(x)], float)
+    if v.size == 0:
+        return "X"
+    w = v.max() if worst == "max" else v.min()
+    return f"{v.mean():.3f} ± {v.std():.3f} (median {onp.median(v):.3f}, worst {w:.3f}; {v.size}/{len(vals)})"
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenes", type=int, default=2)
+    p.add_argument("--first-seed", type=int, default=0)
+    p.add_argument("--rooms", type=int, default=3)
+    p.add_argument("--width", type=int, default=320)
+    p.add_argument("--height", type=int, default=240)
+    p.add_argument("--fps", type=float, default=3.0)
+    p.add_argument("--quick", action="store_true", help="2 worlds of 3 rooms, 320x240, 3 fps")
+    p.add_argument("--front-ends", default="image,simulated")
+    p.add_argument("--out", default=None, help="write the markdown report here too")
+    args = p.parse_args(argv)
+    if args.quick:
+        args.scenes, args.rooms = 2, 3
+    args.revisits, args.texture_size, args.gt_points, args.openlex3d_density = 1, 256, 60_000, 20.0
+    base = MapperConfig(persistence=max(3, round(1.3 * args.fps)), min_room_length=max(10, round(4.2 * args.fps)),
+                        exit_persistence=max(2, round(0.8 * args.fps)), lift_objects=False)
+    names = args.front_ends.split(",")
+    per: Dict[int, Dict[str, Dict[str, Any]]] = {}
+    for seed in range(args.first_seed, args.first_seed + args.scenes):
+        scene = build_scene(seed, args)
+        per[seed] = {}
+        for name in names:
+            r = run_front_end(scene, name, base)
+            per[seed][name] = r
+            print(f"seed {seed} {name}: " + ", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}"
+                                                     for k, v in r.items()), flush=True)
+    load = open("/proc/loadavg").read().split()[:3] if os.path.exists("/proc/loadavg") else ["?"] * 3
+    lines = [f"Command: `python benchmarks/image_pipeline.py {' '.join(argv if argv is not None else sys.argv[1:])}`",
+             f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores (shared), load average at the end "
+             f"{' '.join(load)}; {args.scenes} SIMULATED worlds of {args.rooms} rooms, {args.width}x{args.height}, "
+             f"{args.fps:g} fps.", "",
+             "| metric | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    rows = [("keyframe ATE RMSE (m)", "ate", "max"), ("chamfer (m, mean over rooms)", "chamfer", "max"),
+            ("Hydra room precision", "hydra_p", "min"), ("Hydra room recall", "hydra_r", "min"),
+            ("HOV-SG room precision", "hovsg_p", "min"), ("HOV-SG room recall", "hovsg_r", "min"),
+            ("registered-frame share", "registered", "min"), ("room ATE / room diagonal (median)", "room_ate_share", "max"),
+            ("rooms in the map", "live_rooms", "min"), ("failed rooms", "failed_rooms", "max"),
+            ("frames/s (front end + mapper)", "fps", "min")]
+    for label, key, worst in rows:
+        lines.append(f"| {label} | " + " | ".join(_stats([per[s][n].get(key) for s in per], worst) for n in names) + " |")
+    lines.append("")
+    lines.append("Entries: mean ± standard deviation (median, worst; worlds with a value / worlds). X: no value.")
+    text = "\n".join(lines)
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
