@@ -110,7 +110,7 @@ def main() -> None:
     rows.append(("camera centres after Sim(3), RMSE (m, share of path)",
                  f"{np.sqrt(np.mean(err ** 2)):.3f} ({100 * np.sqrt(np.mean(err ** 2)) / path:.1f} %)"))
     d, c = np.asarray(recon.depth), np.asarray(recon.confidence)
-    g = depth_gt[:, ::2, ::2]
+    g = depth_gt  # depth maps at the input resolution
     sp, dn = (c >= 1.0) & (g > 0), (d > 0) & (c < 1.0) & (g > 0)
     s = np.median(g[sp] / d[sp])
     rel = lambda m: np.median(np.abs(d[m] * s - g[m]) / g[m])  # noqa: E731
@@ -131,7 +131,7 @@ def main() -> None:
                      f"{_angle(pred[:3, :3] / sc @ Ta[2][:3, :3].T):.2f} deg / "
                      f"{100 * np.linalg.norm(pred[:3, 3] - Ta[2][:3, 3]) / np.linalg.norm(Ta[2][:3, 3]):.1f} % "
                      "of its distance"))
-        g2 = depth_gt[2, ::2, ::2]
+        g2 = depth_gt[2]
         metres = []
         for r, k in ((ra, 2), (rb, 0)):
             dk, ck = np.asarray(r.depth)[k], np.asarray(r.confidence)[k]
@@ -142,7 +142,7 @@ def main() -> None:
                      f"{sc:.3f} / {np.median(da[both] / db[both]):.3f} / {metres[1] / metres[0]:.3f}"))
     else:
         rows.append(("pair (1,3)", f"invalid: {model.last_pair_reasons[0]}"))
-    rows.append(("one room call (5 frames, 640x480 in, 320x240 depth): cold / warm / sparse only (s)",
+    rows.append(("one room call (5 frames, 640x480 in and out, plane sweep at 160x120): cold / warm / sparse only (s)",
                  f"{cold:.1f} / {warm:.1f} / {sparse_only:.1f}"))
     load = open("/proc/loadavg").read().split()[:3] if os.path.exists("/proc/loadavg") else ["?"]
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, load average {' '.join(load)}\n")
