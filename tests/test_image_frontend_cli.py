@@ -183,3 +183,19 @@ def test_demo_maps_the_rendered_pixels_with_the_image_front_end_by_default(capsy
     assert code == cli.EXIT_OK, text
     assert "IMAGE-ONLY front end" in text and "objects from the SIMULATED segmenter" in text
     assert json.loads((out / "metrics.json").read_text(encoding="utf-8"))["front_end"] == "image"
+
+
+@pytest.mark.slow
+def test_a_still_camera_maps_to_one_finite_room_with_a_warning():
+    from lexisg_jax.mapper.batch import map_sequence
+    from lexisg_jax.mapper.config import MapperConfig
+    from models.image.reconstructor import ImageFrontendWarning
+
+    frames = np.repeat(_room((120, 160, 90), 3, n=1), 8, axis=0)  # 8 identical frames
+    fe = make_image_frontend(fov_deg=60.0)
+    with pytest.warns(ImageFrontendWarning, match=r"camera standing still"):
+        res = map_sequence(frames, fe.reconstructor, fe.cue_encoder, None,
+                           MapperConfig(lift_objects=False, min_room_length=4, persistence=2))
+    assert len(res.live_rooms()) == 1 and not res.failed_rooms()
+    assert np.isfinite(np.asarray(res.graph.poses.wxyz_xyz_logs)).all()
+    assert np.isfinite(res.live_rooms()[0].local_poses).all()
