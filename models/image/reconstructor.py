@@ -78,8 +78,9 @@ class ImageFrontendConfig:
     """Refine the focal length in bundle adjustment; None: only when guessed from the FOV."""
     min_registered: int = 3
     """Fewest registered frames for a room (smaller batches need all frames)."""
-    min_registered_share: float = 0.5
-    """Smallest share of the batch that must register."""
+    min_registered_share: float = 0.3
+    """Smallest share of the batch that must register (a batch across a doorway often
+    registers as one part: keeping it beats failing the room)."""
     depth_max_side: int = 160
     """The plane sweep runs at most this many pixels on the long side; its depth is
     brought back to the input resolution (nearest pixel), where the triangulated
