@@ -34,11 +34,21 @@ __all__ = ["SfmOptions", "SfmResult", "camera_matrix", "epipolar_support", "run_
 class SfmOptions:
     """Settings of one structure-from-motion call."""
 
-    max_features: int = 4096
-    """SIFT features per image."""
-    exhaustive_max: int = 60
-    """Exhaustive matching up to this many frames, sequential matching above."""
-    sequential_overlap: int = 12
+    max_features: Optional[int] = None
+    """SIFT features per image; None: 1024 up to ``small_side`` pixels on the long side,
+    else 2048."""
+    first_octave: Optional[int] = None
+    """SIFT's first octave; None: 0 (the input resolution) up to ``small_side`` pixels on
+    the long side, else -1 (COLMAP's default: the image doubled first). Measured: octave 0
+    extracts and matches about 5x faster on 320 x 240 renders with the same registration,
+    while on the real 640 x 480 frames of the benchmark octave 0 gave a wrong 3-frame model
+    (8-23 degree rotation errors) where octave -1 with 2048 features stays within 1 degree."""
+    small_side: int = 400
+    exhaustive_max: int = 24
+    """Exhaustive matching up to this many frames, sequential matching above (a room
+    batch is an ordered walk: beyond a few dozen frames, exhaustive pairs cost more
+    than they add)."""
+    sequential_overlap: int = 10
     """Neighbours matched per frame by sequential matching."""
     min_inliers: int = 15
     """Geometric-verification inliers for a pair, and 2D-3D inliers to register a frame."""
@@ -53,6 +63,10 @@ class SfmOptions:
     each); the model with most registered frames, then best support, wins."""
     good_support: float = 0.95
     """Stop trying once every frame is registered and this share of matches is explained."""
+    ba_global_iterations: int = 30
+    """Ceres iterations of each global bundle adjustment (COLMAP: 50)."""
+    ba_local_iterations: int = 15
+    """Ceres iterations of each local bundle adjustment (COLMAP: 25)."""
     num_threads: int = 1
     seed: int = 0
 
@@ -178,7 +192,9 @@ def _run_sfm(images: np.ndarray, K: np.ndarray, options: SfmOptions) -> SfmResul
         reader = pycolmap.ImageReaderOptions(camera_model=model, camera_params=params)
         extract = pycolmap.FeatureExtractionOptions()
         extract.num_threads = options.num_threads
-        extract.sift.max_num_features = options.max_features
+        small = max(h, w) <= options.small_side
+        extract.sift.max_num_features = options.max_features or (1024 if small else 2048)
+        extract.sift.first_octave = options.first_octave if options.first_octave is not None else (0 if small else -1)
         cpu = pycolmap.Device.cpu
         pycolmap.set_random_seed(options.seed)
         pycolmap.extract_features(db_path, img_dir, image_names=names,
@@ -227,6 +243,8 @@ def _mapper_options(options: SfmOptions, trial: int) -> "pycolmap.IncrementalPip
     mapper.ba_refine_focal_length = options.refine_focal
     mapper.ba_refine_principal_point = False
     mapper.ba_refine_extra_params = False
+    mapper.ba_global_max_num_iterations = options.ba_global_iterations
+    mapper.ba_local_max_num_iterations = options.ba_local_iterations
     # Each further trial halves the initial pair's triangulation angle (small rooms
     # walked forward rarely have a 16-degree pair; COLMAP's own relaxing stops early).
     mapper.mapper.init_min_tri_angle = options.init_min_tri_angle / 2 ** trial
