@@ -22,6 +22,7 @@ _LAZY = {
         "unstack_graphs")},
     "optimize": "optim",
     "cost": "optim",
+    "certify": "optim",
     "OptimizerConfig": "optim",
     "OptimizeInfo": "optim",
     "sparse_plan": "optim",

@@ -197,6 +197,8 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--max-iterations", type=_positive_int, default=100)
     o.add_argument("--init", choices=("odometry", "chordal", "spanning_tree"), default="odometry",
                    help="start of the solve: the file's poses, chordal relaxation, or spanning tree")
+    o.add_argument("--certify", action="store_true",
+                   help="SE(3) only: check global optimality (SE-Sync's certificate) and print it")
     return p
 
 
@@ -651,6 +653,8 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         from .io import g2o as fmt
 
         read, write, mode = fmt.read_g2o, fmt.write_g2o, "se3"
+    if args.certify and mode != "se3":
+        raise UserError("--certify: only for SE(3) graphs (g2o files)")
     parsed = read(src)
     graph, ids = (parsed[0], parsed[1]) if isinstance(parsed, tuple) else (parsed.graph, getattr(parsed, "ids", None))
     config = OptimizerConfig(mode=mode, robust_loss=robust, robust_scale=args.robust_scale,
@@ -663,6 +667,16 @@ def cmd_optimize(args: argparse.Namespace) -> int:
     write(args.output, solved, ids) if ids is not None else write(args.output, solved)
     _print(f"{src.name}: {mode.upper()} graph, cost before {before:.6g}, after {after:.10g} "
            f"({int(info.iterations)} iterations, {'converged' if bool(info.converged) else 'not converged'}, {seconds:.2f} s)")
+    if args.certify:
+        from .optim import certify
+
+        t0 = time.perf_counter()
+        cert = jax.block_until_ready(certify(graph, solved))
+        _print(f"certificate: {'certified global optimum' if bool(cert.certified) else 'NOT certified'}"
+               f" (min eigenvalue {float(cert.min_eigenvalue):.3e}, off the null space "
+               f"{float(cert.eigengap):.3e}, tolerance {float(cert.eta):.1e}); SE-Sync objective "
+               f"{float(cert.objective):.10g} (at the solution {float(cert.objective_at_solution):.10g}), "
+               f"{time.perf_counter() - t0:.2f} s")
     _print(f"wrote {args.output}")
     return EXIT_OK
 

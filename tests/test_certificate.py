@@ -1,0 +1,198 @@
+"""SE-Sync's optimality certificate (``lexisg_jax.certify``): certified global optima,
+uncertified local minima, and the objective against an independent dense construction."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jaxlie
+import numpy as np
+import pytest
+from jax import numpy as jnp
+
+import lexisg_jax
+from conftest import shared_file
+from lexisg_jax.errors import LexisgError
+from lexisg_jax.graph import make_room_graph
+from lexisg_jax.optim import OptimizerConfig, optimize
+from lexisg_jax.sim3 import Sim3
+
+SE3 = OptimizerConfig(mode="se3")
+
+
+def _params(rot, t):
+    q = np.asarray(jaxlie.SO3.from_matrix(jnp.asarray(rot)).wxyz)
+    return np.concatenate([q, t, np.zeros(q.shape[:-1] + (1,))], -1)
+
+
+def _ring(n=12, radius=5.0, noise=0.0, seed=0):
+    """A loop of ``n`` poses turning 2 pi / n about z per edge, its truth and a start
+    with every rotation the identity: LM from there stays at winding number 0, a local
+    minimum where every edge carries a 2 pi / n rotation error."""
+    rng = np.random.default_rng(seed)
+    ang = 2 * np.pi * np.arange(n) / n
+    rot = np.asarray(jaxlie.SO3.from_z_radians(jnp.asarray(ang)).as_matrix())
+    t = np.stack([radius * np.cos(ang), radius * np.sin(ang), np.zeros(n)], -1)
+    i = np.arange(n)
+    j = (i + 1) % n
+    rz = np.einsum("eba,ebc->eac", rot[i], rot[j])
+    tz = np.einsum("eba,eb->ea", rot[i], t[j] - t[i])
+    if noise:
+        rz = rz @ np.asarray(jaxlie.SO3.exp(jnp.asarray(rng.normal(0, noise, (n, 3)))).as_matrix())
+        tz = tz + rng.normal(0, noise, (n, 3))
+    info = np.diag([10.0, 10.0, 10.0, 30.0, 30.0, 30.0, 1.0]) ** 0.5
+
+    def graph(poses):
+        return make_room_graph(Sim3(jnp.asarray(poses)), i, j, Sim3(jnp.asarray(_params(rz, tz))),
+                               info)
+
+    return graph(_params(rot, t)), graph(_params(np.broadcast_to(np.eye(3), (n, 3, 3)), t))
+
+
+def _dense_q(graph):
+    """SE-Sync's ``Q = L(G^rho) + Sigma - V^T L(W^tau)^+ V`` built from its definitions
+    (numpy, pseudo-inverse), independent of the module's block-sparse ``M``."""
+    ed = graph.edges
+    valid = np.asarray(ed.valid)
+    i, j = np.asarray(ed.i)[valid], np.asarray(ed.j)[valid]
+    z = np.asarray(ed.measured.as_matrix())[valid]
+    rz, tz = z[:, :3, :3], z[:, :3, 3]
+    s = np.asarray(ed.sqrt_info)[valid][:, :6, :6]
+    omega = np.einsum("eki,ekj->eij", s, s)
+    tau = 3.0 / np.trace(np.linalg.inv(omega[:, :3, :3]), axis1=1, axis2=2)
+    kappa = 3.0 / (2.0 * np.trace(np.linalg.inv(omega[:, 3:, 3:]), axis1=1, axis2=2))
+    n = int(np.asarray(graph.node_mask).sum())
+    lrho, sigma = np.zeros((3 * n, 3 * n)), np.zeros((3 * n, 3 * n))
+    ltau, v = np.zeros((n, n)), np.zeros((n, 3 * n))
+    for a, b, r, t, ta, ka in zip(i, j, rz, tz, tau, kappa):
+        bi, bj = slice(3 * a, 3 * a + 3), slice(3 * b, 3 * b + 3)
+        lrho[bi, bi] += ka * np.eye(3)
+        lrho[bj, bj] += ka * np.eye(3)
+        lrho[bi, bj] -= ka * r
+        lrho[bj, bi] -= ka * r.T
+        ltau[a, a] += ta
+        ltau[b, b] += ta
+        ltau[a, b] -= ta
+        ltau[b, a] -= ta
+        v[a, bi] += ta * t
+        v[b, bi] -= ta * t
+        sigma[bi, bi] += ta * np.outer(t, t)
+    return lrho + sigma - v.T @ np.linalg.pinv(ltau) @ v
+
+
+def _stacked_rotations(graph):
+    rot = np.asarray(graph.poses.as_matrix())[np.asarray(graph.node_mask), :3, :3]
+    return np.concatenate(list(rot), axis=1)  # (3, 3n)
+
+
+def test_ring_optimum_is_certified_and_its_winding_local_minimum_is_not():
+    truth, start = _ring(noise=0.02)
+    # The truth is in the global basin; identity rotations (winding number 0) are a
+    # critical point of f by the ring's symmetry (a local minimum of every local method).
+    ok, bad = lexisg_jax.certify(truth), lexisg_jax.certify(start)
+    assert bool(ok.certified) and float(ok.eigengap) > 100 * float(ok.eta)
+    assert abs(float(ok.min_eigenvalue)) <= float(ok.eta)
+    assert float(ok.rotation_change) < 0.1
+    assert not bool(bad.certified)
+    assert float(bad.min_eigenvalue) < -1e3 * float(bad.eta)
+    assert float(bad.objective) > 100 * float(ok.objective)
+
+
+@pytest.mark.slow  # three LM programs compile (~1 min on the shared 2-core VM)
+def test_lm_stuck_at_the_winding_minimum_is_not_certified_and_chordal_is():
+    truth, start = _ring(noise=0.02)
+    good, _ = optimize(truth, SE3)
+    stuck, info = optimize(start, SE3)
+    assert bool(info.converged)
+    ok, bad = lexisg_jax.certify(truth, good), lexisg_jax.certify(start, stuck)
+    assert bool(ok.certified) and not bool(bad.certified)
+    assert float(bad.cost) == pytest.approx(float(info.final_cost), rel=1e-9)
+    chordal, _ = optimize(start, OptimizerConfig(mode="se3", init="chordal"))
+    again = lexisg_jax.certify(start, chordal)
+    assert bool(again.certified)
+    assert float(again.objective) == pytest.approx(float(ok.objective), rel=1e-8)
+
+
+def test_objective_and_certificate_matrix_equal_a_dense_numpy_construction():
+    # Noisy: SE-Sync's f at the solution's rotations, translations eliminated.
+    truth, start = _ring(noise=0.02)
+    solved = start  # any poses: f at their rotations, translations eliminated
+    q = _dense_q(truth)
+    r = _stacked_rotations(solved)
+    c = lexisg_jax.certify(truth, solved)
+    assert float(c.objective_at_solution) == pytest.approx(np.trace(q @ r.T @ r), rel=1e-9)
+    assert float(c.objective) <= float(c.objective_at_solution) * (1 + 1e-12)
+    # Noise-free: the truth is a critical point of f (f = 0); S = Q - SymBlockDiag(R^T R Q).
+    exact, _ = _ring(noise=0.0)
+    q = _dense_q(exact)
+    r = _stacked_rotations(exact)
+    lam = np.zeros_like(q)
+    rrq = r.T @ r @ q
+    for k in range(0, q.shape[0], 3):
+        blk = rrq[k:k + 3, k:k + 3]
+        lam[k:k + 3, k:k + 3] = 0.5 * (blk + blk.T)
+    evals = np.linalg.eigvalsh(q - lam)
+    c = lexisg_jax.certify(exact)
+    assert float(c.objective) == pytest.approx(0.0, abs=1e-18)
+    np.testing.assert_allclose(evals[:3], 0.0, atol=1e-9)  # S R^T = 0
+    assert float(c.eigengap) == pytest.approx(evals[3], rel=1e-8)
+    assert bool(c.certified)
+
+
+@pytest.mark.slow  # the sparse path's plans and LOBPCG programs compile (~20 s)
+def test_lobpcg_path_agrees_with_the_dense_one():
+    truth, start = _ring(noise=0.02)
+    for g in (truth, optimize(start, SE3)[0]):
+        dense = lexisg_jax.certify(truth, g, method="dense")
+        sparse = lexisg_jax.certify(truth, g, method="lobpcg")
+        assert bool(dense.certified) == bool(sparse.certified)
+        assert float(sparse.eigengap) == pytest.approx(float(dense.eigengap), rel=1e-6)
+
+
+def test_certify_refuses_sim3_edges_and_disconnected_graphs():
+    truth, _ = _ring()
+    meas = np.asarray(truth.edges.measured.wxyz_xyz_logs).copy()
+    meas[3, 7] = 0.1
+    scaled = dataclasses.replace(truth, edges=dataclasses.replace(
+        truth.edges, measured=Sim3(jnp.asarray(meas))))
+    with pytest.raises(LexisgError, match=r"graph.edges.measured\[3\]: certify is for SE\(3\)"):
+        lexisg_jax.certify(scaled)
+    valid = np.asarray(truth.edges.valid).copy()
+    valid[[2, 7]] = False
+    cut = dataclasses.replace(truth, edges=dataclasses.replace(truth.edges,
+                                                               valid=jnp.asarray(valid)))
+    with pytest.raises(LexisgError, match="2 connected components"):
+        lexisg_jax.certify(cut)
+
+
+@pytest.mark.slow  # 2,500 poses: chordal start, LM, Gauss-Newton on f, sparse LOBPCG (~2 min)
+def test_sphere2500_from_chordal_is_certified_at_the_published_optimum():
+    from lexisg_jax.io.g2o import read_g2o
+
+    graph, _ = read_g2o(shared_file("se_sync_3d", "sphere2500.g2o"))
+    solved, info = optimize(graph, OptimizerConfig(mode="se3", init="chordal"))
+    c = lexisg_jax.certify(graph, solved)
+    assert bool(info.converged) and bool(c.certified)
+    assert float(c.eigengap) > 0.0
+    assert float(c.objective) == pytest.approx(1.687e3, abs=0.5)  # SE-Sync, IJRR Table 2
+
+
+@pytest.mark.slow  # one LM program and the certificate's compile (~30 s on the shared VM)
+def test_cli_optimize_chordal_certify_prints_the_certificate(capsys, tmp_path):
+    import re
+
+    from lexisg_jax.cli import EXIT_OK, main
+    from lexisg_jax.io.g2o import write_g2o
+
+    _, start = _ring(noise=0.02)
+    src = tmp_path / "ring.g2o"
+    write_g2o(src, start)
+    out = tmp_path / "solved.g2o"
+    assert main(["optimize", str(src), "--init", "chordal", "--certify", "--out", str(out)]) == EXIT_OK
+    text = capsys.readouterr().out
+    m = re.search(r"certificate: certified global optimum \(min eigenvalue ([0-9.e+-]+), off the "
+                  r"null space ([0-9.e+-]+), .*SE-Sync objective ([0-9.e+-]+)", text)
+    assert m, text
+    assert float(m.group(2)) > 0
+    want = lexisg_jax.certify(_ring(noise=0.02)[0])
+    assert float(m.group(3)) == pytest.approx(float(want.objective), rel=1e-6)
