@@ -42,7 +42,9 @@ from lexisg_jax.optim.checks import check_optimizable  # noqa: E402
 from gtsam_reference import gtsam_solve  # noqa: E402  (test-only helper, needs gtsam)
 from lexisg_jax.random_graphs import random_room_graph  # noqa: E402
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+#: the public files laid beside the repository (``LEXISG_SHARED_DATA`` points elsewhere)
+DATA = Path(os.environ.get("LEXISG_SHARED_DATA",
+                           Path(__file__).resolve().parents[1].parent / "shared" / "data"))
 SE3_FILES = [
     "se_sync_3d/tinyGrid3D.g2o",
     "se_sync_3d/smallGrid3D.g2o",
@@ -53,6 +55,24 @@ SE3_FILES = [
     "gtsam_pose3/pose3example-offdiagonal.txt",
     "gtsam_pose3/pose3Localizationexample.txt",
 ]
+
+
+# Starts far from the optimum (file, perturb_poses seed; slambook2's sphere from its own
+# vertices, 4.78e9 initial cost): ours must follow GTSAM's LM path to the same cost.
+LARGE_ERROR_STARTS = [
+    ("slambook2/ch10/sphere.g2o", None),
+    ("se_sync_3d/tinyGrid3D.g2o", 6),
+    ("gtsam_pose3/pose3example-grid.txt", 7),
+]
+
+
+def large_error_start(graph, seed):
+    """Every non-anchor pose rotated by up to pi / 2 about a random axis and moved by
+    N(0, 2^2) m per axis (:func:`perturb_poses`; scales kept)."""
+    from lexisg_jax.random_graphs import perturb_poses
+
+    return perturb_poses(graph, seed=seed, max_rotation=onp.pi / 2, max_log_scale=0.0,
+                         translation_sigma=2.0)
 
 
 def _block(out):
@@ -231,6 +251,23 @@ def main(argv=None) -> int:
         edges = int(onp.asarray(graph.edges.valid).sum())
         lines.append(_row(f"SE(3) {Path(rel_path).name}", nodes, edges, r))
         notes.append(f"{Path(rel_path).name}: sparse plan {r['plan'] * 1e3:.1f} ms")
+        print(lines[-1], flush=True)
+
+    for rel_path, seed in LARGE_ERROR_STARTS:
+        path = DATA / rel_path
+        if read_g2o is None or not path.exists():
+            notes.append(f"{rel_path}: missing, skipped")
+            continue
+        if args.quick and seed is None:
+            continue
+        graph, _ = read_g2o(path)
+        label = "its vertices" if seed is None else f"start rotated up to pi/2, seed {seed}"
+        if seed is not None:
+            graph = large_error_start(graph, seed)
+        r = _time_pair(graph, se3, "se3", 3 if seed is None else args.repeats)
+        nodes = int(onp.asarray(graph.node_mask).sum())
+        edges = int(onp.asarray(graph.edges.valid).sum())
+        lines.append(_row(f"SE(3) {Path(rel_path).name}, large error ({label})", nodes, edges, r))
         print(lines[-1], flush=True)
 
     print()

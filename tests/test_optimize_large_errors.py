@@ -54,3 +54,25 @@ def test_gtsams_own_sphere2500_txt_solves_to_gtsams_cost():
     # ours counts every linear solve, so the accepted steps are the comparable count.
     assert int(info.accepted_steps) <= iters + 2
     assert float(info.final_cost) == pytest.approx(want, rel=1e-6)
+
+
+@pytest.mark.parametrize("parts, seed", [
+    (("se_sync_3d", "tinyGrid3D.g2o"), 6),
+    # 25 poses: the sparse program's compile (~50 s on the shared VM)
+    pytest.param(("gtsam_pose3", "pose3example-grid.txt"), 7, marks=pytest.mark.slow)])
+def test_rotated_starts_reach_gtsams_cost_in_gtsams_iterations(parts, seed):
+    """Every non-anchor pose rotated by up to pi/2 and moved by N(0, 2^2) m (the starts of
+    ``benchmarks/pose_graph.py``): the same cost as GTSAM's LM from there, as many steps."""
+    pytest.importorskip("gtsam")
+    from gtsam_reference import gtsam_solve
+    from lexisg_jax.random_graphs import perturb_poses
+
+    graph, _ = read_g2o(shared_file(*parts))
+    start = perturb_poses(graph, seed=seed, max_rotation=np.pi / 2, max_log_scale=0.0,
+                          translation_sigma=2.0)
+    ref = gtsam_solve(start, "se3")
+    assert ref.initial_cost > 500 * ref.final_cost  # a large initial error
+    _, info = optimize(start, OptimizerConfig(mode="se3"))
+    assert bool(info.converged)
+    assert int(info.accepted_steps) <= ref.iterations + 2
+    assert float(info.final_cost) == pytest.approx(ref.final_cost, rel=1e-6)
