@@ -4,6 +4,7 @@ Run from the repository root:
 
     .venv/bin/python benchmarks/pose_graph.py            # everything
     .venv/bin/python benchmarks/pose_graph.py --quick    # skip 512 rooms and big files
+    .venv/bin/python benchmarks/pose_graph.py --device gpu   # 4,096-graph batch, JSON
 
 Prints one markdown table: final cost of both (ours relative to GTSAM's), LM
 iterations, our compile time, warm wall times (median of several runs, ours and
@@ -186,7 +187,13 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="skip 512 rooms and large files")
     parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--device", choices=("cpu", "gpu"), default="cpu",
+                        help="gpu: only the vmapped batch (--batch graphs of 32 rooms) on the "
+                             "GPU against GTSAM on one CPU core; prints a JSON summary")
+    parser.add_argument("--batch", type=int, default=4096, help="graphs in the --device gpu batch")
     args = parser.parse_args(argv)
+    if args.device == "gpu":
+        return gpu_batch(args.batch, args.repeats)
 
     header = (
         "| input | nodes | edges | GTSAM cost | our cost | rel. diff | GTSAM iters | our iters "
@@ -270,12 +277,43 @@ def main(argv=None) -> int:
         lines.append(_row(f"SE(3) {Path(rel_path).name}, large error ({label})", nodes, edges, r))
         print(lines[-1], flush=True)
 
+    print_report(lines, notes)
+    return 0
+
+
+def gpu_batch(num_graphs: int, repeats: int) -> int:
+    """``--device gpu``: one vmapped solve of ``num_graphs`` 32-room Sim(3) graphs on the
+    GPU (warm median of ``min(repeats, 3)``), GTSAM solving the same graphs one after
+    another on this process's CPU core, and a JSON summary (throughput ratio: graphs per
+    second, ours over GTSAM's)."""
+    import json
+
+    if jax.default_backend() != "gpu":
+        print(json.dumps({"error": f"no GPU backend (jax backend {jax.default_backend()!r}); "
+                                   "install jax with CUDA support"}))
+        return 1
+    t0 = time.perf_counter()
+    b = _batch(num_graphs, 32, OptimizerConfig(), min(repeats, 3))
+    summary = dict(
+        device=str(jax.devices()[0]), num_graphs=num_graphs, rooms=32,
+        compile_s=round(b["compile"], 2),
+        ours_batch_s=b["ours"], ours_graphs_per_s=num_graphs / b["ours"],
+        gtsam_graphs_per_s=num_graphs / b["gtsam"],
+        throughput_ratio=b["gtsam"] / b["ours"],
+        worst_relative_cost_difference=b["worst_rel"], all_converged=b["converged"],
+        total_s=round(time.perf_counter() - t0, 1), cpu=_pinned.description(),
+    )
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
+def print_report(lines, notes) -> None:
+    """The table's lines, then the notes as a list."""
     print()
     print("\n".join(lines))
     print()
     for n in notes:
         print("-", n)
-    return 0
 
 
 if __name__ == "__main__":
