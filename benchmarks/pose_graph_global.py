@@ -13,7 +13,7 @@ Graphs (seeds fixed; every graph is rebuilt identically by this script):
   ``Z = T_i^-1 T_j Exp(dt, dw)`` with ``dt ~ N(0, 0.05^2 I)`` m and rotation noise
   ``dw ~ N(0, sigma^2 I)``, information ``diag(1/0.05^2 I, 1/sigma^2 I)``, start composed
   along the odometry chain ``(k-1, k)`` (what a file's vertices are). ``sigma`` is
-  raised over ``0.1, 0.2, 0.25, 0.3, 0.35, 0.4`` rad until GTSAM from that start is no
+  raised over ``0.05, 0.1, 0.2, 0.3, 0.4`` rad until GTSAM from that start is no
   longer certified (seed 18 for every file and sigma);
 * *hard, rooms*: :func:`lexisg_jax.random_room_graph` walks (SE(3): no scale) with
   rotation noise 0.2 and 0.35 rad per axis, seeds 0, 1, 2;
@@ -60,7 +60,7 @@ from lexisg_jax.sim3 import Sim3  # noqa: E402
 #: the public files laid beside the repository (``LEXISG_SHARED_DATA`` points elsewhere)
 DATA = Path(os.environ.get("LEXISG_SHARED_DATA",
                            Path(__file__).resolve().parents[1].parent / "shared" / "data"))
-SIGMAS = (0.1, 0.2, 0.25, 0.3, 0.35, 0.4)
+SIGMAS = (0.05, 0.1, 0.2, 0.3, 0.4)
 TRANSLATION_SIGMA = 0.05
 ROOM_ROTATION_NOISES = (0.2, 0.35)
 SEED = 18

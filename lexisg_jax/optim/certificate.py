@@ -263,18 +263,22 @@ def _optimal_translations(rot, trans, d, plan):
     return _gn_step(rot, trans, zero, zero, d, plan)[1]
 
 
-def _refine(rot, trans, data, plan, max_steps: int = 30):
+def _refine(rot, trans, data, plan, gtol: float, max_steps: int = 100):
+    """Damped Gauss-Newton on ``f`` until its gradient is below ``gtol`` (or no step
+    decreases ``f``); returns the point and the number of accepted steps."""
     f = float(sesync_objective(rot, trans, data))
     lam, steps = 1e-9, 0
+    one = jnp.ones((), rot.dtype)
     for _ in range(max_steps):
-        rot2, trans2, f2, _ = _gn_step(rot, trans, jnp.full((), lam, rot.dtype), jnp.ones((), rot.dtype),
-                                       data, plan)
+        rot2, trans2, f2, g = _gn_step(rot, trans, jnp.full((), lam, rot.dtype), one, data, plan)
         f2 = float(f2)
+        if float(g) <= gtol:
+            break
         if onp.isfinite(f2) and f2 <= f:
-            done = f - f2 <= 1e-10 * max(f, 1e-300)
+            stalled = f - f2 <= 1e-15 * max(f, 1e-300)
             rot, trans, f, steps = rot2, trans2, f2, steps + 1
             lam = max(lam / 10.0, 1e-12)
-            if done:
+            if stalled:
                 break
         else:
             lam *= 100.0
@@ -392,7 +396,8 @@ def certify(graph: RoomPoseGraph, solution: RoomPoseGraph | Sim3 | None = None, 
     ``Lambda`` (module docstring). ``method``: ``"dense"`` (form ``S``, ``eigh``),
     ``"lobpcg"`` (sparse Cholesky of ``M`` and LOBPCG) or ``"auto"`` (dense up to 400
     live nodes). Host-side (not jittable): it validates the graph, plans the sparse
-    structure and iterates Gauss-Newton until ``f`` stops decreasing. Raises
+    structure and iterates Gauss-Newton on ``f`` until its gradient is below ``1e-10``
+    times the largest weighted degree (``sum kappa + sum tau``) or ``f`` stops decreasing. Raises
     :class:`~lexisg_jax.LexisgError` for stacked or disconnected graphs and for edges
     that measure a scale.
 
@@ -420,10 +425,11 @@ def certify(graph: RoomPoseGraph, solution: RoomPoseGraph | Sim3 | None = None, 
     rot0 = jnp.asarray(d.rot)
     trans0 = _optimal_translations(rot0, jnp.asarray(d.trans), data, plan6)
     f_sol = sesync_objective(rot0, trans0, data)
-    rot, trans, steps = _refine(rot0, trans0, data, plan6)
+    scale = float(onp.max(onp.bincount(d.i, d.kappa, n) + onp.bincount(d.j, d.kappa, n)))
+    tscale = float(onp.max(onp.bincount(d.i, d.tau, n) + onp.bincount(d.j, d.tau, n)))
+    rot, trans, steps = _refine(rot0, trans0, data, plan6, 1e-10 * (scale + tscale))
     trans = _optimal_translations(rot, trans, data, plan6)
     lam_blocks = _lambda_blocks(rot, trans, data)
-    scale = float(onp.max(onp.bincount(d.i, d.kappa, n) + onp.bincount(d.j, d.kappa, n)))
     eta = tolerance * scale
     if dense:
         min_eig, gap = _verify_dense(rot, trans, data, lam_blocks, *_dense_indices(n, d.anchor))
