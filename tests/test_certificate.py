@@ -86,16 +86,19 @@ def _stacked_rotations(graph):
 
 
 def test_ring_optimum_is_certified_and_its_winding_local_minimum_is_not():
-    truth, start = _ring(noise=0.02)
-    # The truth is in the global basin; identity rotations (winding number 0) are a
-    # critical point of f by the ring's symmetry (a local minimum of every local method).
+    truth, _ = _ring(noise=0.02)
+    _, start = _ring(noise=0.0)
+    # The truth is in the global basin; with exact measurements identity rotations
+    # (winding number 0) are a critical point of f by the ring's symmetry, a local
+    # minimum of every local method.
     ok, bad = lexisg_jax.certify(truth), lexisg_jax.certify(start)
     assert bool(ok.certified) and float(ok.eigengap) > 100 * float(ok.eta)
     assert abs(float(ok.min_eigenvalue)) <= float(ok.eta)
-    assert float(ok.rotation_change) < 0.1
+    assert float(ok.rotation_change) < 0.1 and bool(ok.critical) and bool(bad.critical)
     assert not bool(bad.certified)
     assert float(bad.min_eigenvalue) < -1e3 * float(bad.eta)
     assert float(bad.objective) > 100 * float(ok.objective)
+    assert int(bad.refinement_steps) <= 1
 
 
 @pytest.mark.slow  # three LM programs compile (~1 min on the shared 2-core VM)

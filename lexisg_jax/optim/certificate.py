@@ -90,6 +90,9 @@ class Certificate:
     """``()`` largest angle (rad) between a solution rotation and the verified one."""
     refinement_steps: jax.Array
     """``()`` Gauss-Newton steps on ``f`` from the solution."""
+    critical: jax.Array
+    """``()`` bool: the refinement reached a critical point of ``f`` (gradient below its
+    tolerance). If not, ``certified = False`` proves nothing either way."""
 
 
 class _Data(SimpleNamespace):
@@ -267,24 +270,26 @@ def _refine(rot, trans, data, plan, gtol: float, max_steps: int = 100):
     """Damped Gauss-Newton on ``f`` until its gradient is below ``gtol`` (or no step
     decreases ``f``); returns the point and the number of accepted steps."""
     f = float(sesync_objective(rot, trans, data))
-    lam, steps = 1e-9, 0
+    lam, steps, critical = 1e-9, 0, False
     one = jnp.ones((), rot.dtype)
     for _ in range(max_steps):
         rot2, trans2, f2, g = _gn_step(rot, trans, jnp.full((), lam, rot.dtype), one, data, plan)
         f2 = float(f2)
         if float(g) <= gtol:
+            critical = True
             break
         if onp.isfinite(f2) and f2 <= f:
             stalled = f - f2 <= 1e-15 * max(f, 1e-300)
             rot, trans, f, steps = rot2, trans2, f2, steps + 1
             lam = max(lam / 10.0, 1e-12)
-            if stalled:
+            if stalled:  # no decrease left in float64: a critical point to rounding
+                critical = float(g) <= 1e3 * gtol
                 break
         else:
             lam *= 100.0
             if lam > 1e6:
                 break
-    return rot, trans, steps
+    return rot, trans, steps, critical
 
 
 # --- the certificate matrix --------------------------------------------------------------
@@ -427,7 +432,7 @@ def certify(graph: RoomPoseGraph, solution: RoomPoseGraph | Sim3 | None = None, 
     f_sol = sesync_objective(rot0, trans0, data)
     scale = float(onp.max(onp.bincount(d.i, d.kappa, n) + onp.bincount(d.j, d.kappa, n)))
     tscale = float(onp.max(onp.bincount(d.i, d.tau, n) + onp.bincount(d.j, d.tau, n)))
-    rot, trans, steps = _refine(rot0, trans0, data, plan6, 1e-10 * (scale + tscale))
+    rot, trans, steps, critical = _refine(rot0, trans0, data, plan6, 1e-10 * (scale + tscale))
     trans = _optimal_translations(rot, trans, data, plan6)
     lam_blocks = _lambda_blocks(rot, trans, data)
     eta = tolerance * scale
@@ -454,4 +459,5 @@ def certify(graph: RoomPoseGraph, solution: RoomPoseGraph | Sim3 | None = None, 
         eigengap=jnp.asarray(gap), eta=jnp.asarray(eta),
         objective=sesync_objective(rot, trans, data), objective_at_solution=f_sol,
         cost=_our_cost(graph, poses), rotation_change=ang, refinement_steps=jnp.asarray(steps),
+        critical=jnp.asarray(critical),
     )
