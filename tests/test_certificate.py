@@ -168,12 +168,13 @@ def test_certify_refuses_sim3_edges_and_disconnected_graphs():
         lexisg_jax.certify(cut)
 
 
-@pytest.mark.slow  # 2,500 poses: chordal start, LM, Gauss-Newton on f, sparse LOBPCG (~2 min)
-def test_sphere2500_from_chordal_is_certified_at_the_published_optimum():
+@pytest.mark.slow  # 2,500 poses: LM, Gauss-Newton on f, sparse Cholesky and LOBPCG (minutes)
+def test_sphere2500_solution_is_certified_at_the_published_optimum():
     from lexisg_jax.io.g2o import read_g2o
 
     graph, _ = read_g2o(shared_file("se_sync_3d", "sphere2500.g2o"))
-    solved, info = optimize(graph, OptimizerConfig(mode="se3", init="chordal"))
+    # From the file's vertices LM reaches the optimum's basin (GTSAM does too).
+    solved, info = optimize(graph, SE3)
     c = lexisg_jax.certify(graph, solved)
     assert bool(info.converged) and bool(c.certified)
     assert float(c.eigengap) > 0.0
