@@ -162,9 +162,10 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--height", type=_positive_int, default=None, help="default 240 (image front end), 120 (simulated)")
     d.add_argument("--fps", type=float, default=None,
                    help="walkthrough frame rate (frames per second of walking; default 3 image, 6 simulated)")
-    d.add_argument("--front-end", choices=FRONT_ENDS, default=IMAGE,
-                   help="image (default): map the rendered pixels with the image-only front end (objects from the "
-                        "simulated segmenter); simulated: the simulated reconstructor, cues and segmenter")
+    d.add_argument("--front-end", choices=FRONT_ENDS, default=SIMULATED,
+                   help="simulated (default): the simulated reconstructor, cues and segmenter; image: map the "
+                        "rendered pixels with the image-only front end (objects from the simulated segmenter; "
+                        "needs the 'image' extra, and takes far longer on a CPU)")
     d.add_argument("--baseline", action="store_true", help="also run the sliding-window baseline and compare ATE")
     d.add_argument("--rerun", action="store_true", help="also write a rerun recording (needs rerun-sdk)")
     _add_simulation_options(d)

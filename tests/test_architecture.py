@@ -184,11 +184,7 @@ def test_back_end_modules_import_no_circle():
 
 #: Modules that the product does not run yet, each with the reason it stays. A module joins
 #: this list only with a reason; one that the product starts to run comes off it.
-KNOWN_ORPHANS = {
-    "lexisg_jax.loop_closure": "the jittable loop closure; the mapper still runs its own copy",
-    **{f"models.image{sub}": "the weight-free image front-end, not yet wired into `lexisg run`"
-       for sub in ("", ".cues", ".densify", ".motion", ".pairs", ".reconstructor", ".sfm")},
-}
+KNOWN_ORPHANS: dict[str, str] = {}  # module -> why it is kept although the product never imports it
 
 
 def _product_roots() -> set[str]:
@@ -239,7 +235,7 @@ def test_no_orphan_modules():
     # the entry points reach the front-ends, the public API's lazy table reaches its modules.
     assert {"lexisg_jax.mapper.streaming", "lexisg_jax.optim.lean_sim3", "lexisg_jax.scene_graph.merge",
             "models.adapters.vggt", "lexisg_jax.io.g2o", "lexisg_jax.metrics.ate"} <= reached
-    assert all(name in reached or name in orphans for name in KNOWN_ORPHANS), "a listed module no longer exists"
+    assert all(name in orphans for name in KNOWN_ORPHANS), "a listed module is no longer an orphan (or no longer exists)"
     assert set(orphans) <= set(KNOWN_ORPHANS), f"modules the product never imports: {sorted(set(orphans) - set(KNOWN_ORPHANS))}"
 
 
