@@ -17,7 +17,7 @@ worst over the worlds.
 Usage::
 
     python benchmarks/open_plan.py                    # 10 + 10 worlds, ~15-25 min on a shared 2-core VM
-    python benchmarks/open_plan.py --scenes 2 --out /tmp/op.md
+    python benchmarks/open_plan.py --scenes 2 --out open_plan_quick.md
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Room pose-graph optimiser against GTSAM 4.3 on the same inputs (issue 3).
+"""Room pose-graph optimiser against GTSAM 4.3 on the same inputs.
 
 Run from the repository root:
 

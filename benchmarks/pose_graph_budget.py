@@ -1,4 +1,4 @@
-"""Where the time of a room pose-graph solve goes, against issue 3's speed targets.
+"""Where the time of a room pose-graph solve goes, against the speed targets.
 
 Run from the repository root:
 

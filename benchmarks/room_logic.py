@@ -1,4 +1,4 @@
-"""Room-level mapping logic: hysteresis sweep, edge fusion, loop-closure similarity (issue 4).
+"""Room-level mapping logic: hysteresis sweep, edge fusion, loop-closure similarity.
 
 Run from the repository root:
 
