@@ -108,6 +108,6 @@ def map_scene_graph(result: "MapResult") -> Tuple[SceneGraph, LabelTable]:
             rows = onp.zeros((capacity_bucket(r.points.shape[0], 16), 3), dtype)
             rows[: r.points.shape[0]] = r.points
             sg = set_room_points(sg, r.node, rows, onp.int32(r.points.shape[0]))
-        if r.objects.count and result.object_feature_dim:
+        if r.objects.count:
             sg, _ = add_room_objects(sg, r.node, r.objects, labels)
     return sg, labels
