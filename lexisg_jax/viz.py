@@ -3,7 +3,9 @@
 * :func:`plot_top_down`: room clouds coloured by room (x-y plane), the estimated
   keyframe trajectory and, if given, the ground-truth one; the room graph's edges
   between room centres (transition edges solid, loop-closure edges dashed); object
-  centroids with their labels.
+  centroids with their labels; failed rooms as red crosses where the scene graph
+  places them, with their reasons below the map, and bridges that only a motion prior
+  holds (:mod:`lexisg_jax.mapper.bridge`) as dotted orange lines.
 * :func:`plot_timeline`: the transition score per frame, the hysteresis confidence,
   the triggers, the estimated room of each frame and, if given, the ground-truth room
   ids.
@@ -30,6 +32,8 @@ import numpy as onp
 
 from .graph import EdgeKind
 from .gravity import quat_wxyz_to_matrix, top_down_rotation
+from .mapper.bridge import PRIOR_NOTE
+from .mapper.map_state import failed_room_poses
 from .mapper.objects import apply_params
 from .mapper.state import MapResult
 
@@ -171,6 +175,7 @@ def plot_top_down(
                         xytext=(3, 3), textcoords="offset points")
             first = False
     failed = result.failed_rooms()
+    _draw_failures(ax, result, view, centres)
     bottom = 0.0
     if failed:
         note = "\n".join(textwrap.fill(f"failed room R{r.id}: {r.reason}", 110, subsequent_indent="    ")
@@ -244,6 +249,26 @@ def plot_timeline(
     fig.savefig(out)
     plt.close(fig)
     return out
+
+
+def _draw_failures(ax, result: MapResult, view: Callable, centres: dict) -> None:
+    """Failed rooms as red crosses where the scene graph places them (labelled with the
+    room id), and bridges that only a motion prior holds as dotted orange lines."""
+    first = True
+    for rid, pose in failed_room_poses(result).items():
+        c = view(pose[None, 4:7])[0]
+        ax.scatter([c[0]], [c[1]], marker="X", s=110, color="red", edgecolors="k", linewidths=0.6, zorder=6,
+                   label="failed room (no reconstruction)" if first else None)
+        ax.annotate(f"R{rid} failed", c[:2], fontsize=8, color="red", weight="bold",
+                    xytext=(5, -10), textcoords="offset points")
+        first = False
+    first = True
+    for e in result.live_edges():
+        if e.note.startswith(PRIOR_NOTE) and e.a in centres and e.b in centres:
+            a, b = centres[e.a], centres[e.b]
+            ax.plot([a[0], b[0]], [a[1], b[1]], ls=":", lw=2.4, color="darkorange", zorder=5,
+                    label="bridge over a failed room (motion prior)" if first else None)
+            first = False
 
 
 def _band(ax, t: onp.ndarray, ids: onp.ndarray, cmap: dict, prefix: str = "R") -> None:

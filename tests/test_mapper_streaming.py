@@ -12,8 +12,10 @@ import pytest
 
 from lexisg_jax.errors import LexisgError
 from lexisg_jax.mapper.config import MapperConfig
+from lexisg_jax.mapper.map_state import failed_room_poses
 from lexisg_jax.mapper.state import RoomStatus
 from lexisg_jax.mapper.streaming import StreamingMapper
+from lexisg_jax.scene_graph import FailureReason, validate_scene_graph
 from lexisg_jax.sim3 import Sim3
 
 from test_mapper_fakes import FailingReconstructor, FakeEncoder, FakeReconstructor, FakeWorld, run_fake
@@ -61,6 +63,20 @@ def test_one_room_raising_and_one_returning_nan_are_marked_failed_and_the_run_go
     assert not set(ids.tolist()) & only_failed  # no keyframe from a failed room
     frame_room = result.frame_rooms()
     assert (frame_room[60] == -1) and (frame_room[100] == -1) and (frame_room[10] >= 0)
+    # The bridge's pairs fix translation and rotation, not the unit ratio (no shared frame).
+    (bridge,) = result.live_edges()
+    assert bridge.note == "bridge over a failed room"
+    cov = onp.linalg.inv(bridge.sqrt_info.T @ bridge.sqrt_info)
+    assert cov[6, 6] == pytest.approx(onp.log(2.0) ** 2) and cov[:6, :6].max() < 1e-2
+    assert result.components() == [[r.id for r in live]]
+    # The scene graph shows both failures: failed nodes with their frame ranges, no cloud.
+    sg = validate_scene_graph(result.scene_graph)
+    slots = onp.flatnonzero(onp.asarray(sg.rooms.node_mask) & onp.asarray(sg.room_attrs.failed))
+    ranges = sorted((int(sg.room_attrs.frame_start[k]), int(sg.room_attrs.frame_end[k])) for k in slots)
+    assert ranges == sorted((int(r.segment[0]), int(r.segment[1]) + 1) for r in failed)
+    assert (onp.asarray(sg.room_attrs.failure_reason)[slots] == FailureReason.RECONSTRUCTION).all()
+    assert (onp.asarray(sg.room_attrs.point_count)[slots] == 0).all()
+    assert set(failed_room_poses(result)) == {r.id for r in failed}
 
 
 def test_loop_closure_merges_a_revisited_room():

@@ -57,9 +57,13 @@ class MapperConfig:
         ``min_registered_frames``: frames the reconstruction leaves unregistered
         (non-finite pose; a front-end marks them so, with zero depth and confidence)
         are dropped from the room; the room fails only when fewer than this many
-        frames are registered. ``gap_sigma``: when a room fails, its neighbours
-        are bridged by pairs across the gap; if that also fails a weak identity edge
-        with this standard deviation (metres, radians, log-scale alike) keeps the graph connected.
+        frames are registered. When a room fails, its neighbours are bridged
+        (:mod:`lexisg_jax.mapper.bridge`): by pairs across the gap, the unit ratio
+        left unobserved; else by a motion prior whose sigmas come from the camera's
+        motion per frame times the frames the failed room spans. ``gap_sigma``: the
+        prior's translation and rotation sigma when no room shows any motion, and the
+        standard deviation (metres, radians, log-scale alike) of the weak identity edge
+        that keeps the graph connected when two adjacent rooms have no valid pair.
     Graph
         ``node_capacity`` room slots (edges: twice that) allocated up front, so the
         optimiser compiles once for maps up to that size (it grows by doubling).

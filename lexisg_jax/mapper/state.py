@@ -246,7 +246,8 @@ class MapResult:
         from .map_state import map_scene_graph
 
         live = self.live_rooms()
-        key = (tuple(r.id for r in live), onp.asarray(self.graph.poses.wxyz_xyz_logs).tobytes(),
+        key = (tuple(r.id for r in live), tuple(r.id for r in self.failed_rooms()),
+               onp.asarray(self.graph.poses.wxyz_xyz_logs).tobytes(),
                onp.asarray(self.graph.edges.valid).tobytes(), self.object_feature_dim)
         parts = tuple((r.points, r.objects) for r in live)
         cached = self.__dict__.get("_scene_graph")
@@ -314,6 +315,14 @@ class MapResult:
 
     def live_edges(self) -> List[EdgeRecord]:
         return [e for e in self.edges if e.live]
+
+    def components(self) -> List[List[int]]:
+        """Live room ids grouped by what measurements link: a motion-prior bridge over a
+        failed room (:mod:`lexisg_jax.mapper.bridge`) splits the map into two components
+        until a loop closure joins them. One group when nothing has split the map."""
+        from .bridge import map_components
+
+        return map_components([r.id for r in self.live_rooms()], self.live_edges())
 
     # --- derived world-frame data --------------------------------------------------
     def keyframes(self) -> Tuple[onp.ndarray, onp.ndarray, onp.ndarray]:

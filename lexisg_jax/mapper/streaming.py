@@ -11,7 +11,8 @@ jitted call does both). On a trigger the open segment is finalised:
    the last ``overlap`` frames are carried into the next segment.
 2. **Reconstruct once** through the :class:`~lexisg_jax.protocols.Reconstructor`.
    An exception or a non-finite result marks the room *failed* with the reason; the
-   run goes on (the next room is bridged to the last good one).
+   run goes on: the next room is bridged to the last good one by an edge whose
+   uncertainty is what the failure leaves known (:mod:`lexisg_jax.mapper.bridge`).
 3. **Transition edge** (III.D, eq. 2): pairs ``(p, q)`` of the last ``pair_frames``
    batch frames of the previous room and the first ``pair_frames`` of this one;
    ``T_pq`` from ``relative_pose`` (a pair of one and the same stream frame, an
@@ -87,6 +88,7 @@ from ..room_edges import IDENTITY_PARAMS as _IDENTITY
 from ..room_edges import fuse_stored_pairs, scale_ratio
 from ..sim3 import Sim3
 from ..transition_edges import EdgeFusionParams
+from .bridge import motion_prior, release_scale, unit_ratio_sigma
 from .config import MapperConfig
 from .object_fusion import fuse_map_objects
 from .objects import empty_room_objects, lift_objects, voxel_downsample
@@ -603,6 +605,11 @@ class StreamingMapper:
         t_pq, valid, note = self._model_pairs(a, b, p_ids, q_ids)
         ratio = self._scale_ratio(a, b)
         fused = self._fuse(a, b, p_ids, q_ids, t_pq, valid, ratio)
+        if bridge and fused is None:
+            measured, info, desc = motion_prior(a.frame_ids, a.local_poses, b.frame_ids, b.local_poses,
+                                                self._bridge_scale_sigma(), self.config.gap_sigma)
+            return EdgeRecord(a.id, b.id, kind, measured, info, p_ids, q_ids, t_pq, valid,
+                              inliers=0, note=desc + (f" ({note})" if note else ""))
         if fused is None:
             sigma = self.config.gap_sigma
             measured = _IDENTITY.copy()
@@ -612,14 +619,23 @@ class StreamingMapper:
             note = note or ("bridge over a failed room: no valid pair" if bridge else "no valid pair")
             return EdgeRecord(a.id, b.id, kind, measured, info, p_ids, q_ids, t_pq, valid,
                               inliers=0, note=f"weak edge ({note})")
+        sqrt_info = _host(fused.sqrt_info, onp.float64)
+        if bridge and ratio is None:  # no shared frame: the rooms' unit ratio is not observed
+            sqrt_info = release_scale(sqrt_info, self._bridge_scale_sigma())
         return EdgeRecord(
             a.id, b.id, kind,
             _host(fused.measured.wxyz_xyz_logs, onp.float64),
-            _host(fused.sqrt_info, onp.float64),
+            sqrt_info,
             p_ids, q_ids, t_pq, valid,
             inliers=int(fused.inlier_count),
             note="bridge over a failed room" if bridge else "",
         )
+
+    def _bridge_scale_sigma(self) -> float:
+        """Log-scale sigma of a bridge over a failed room, from the unit ratios measured on
+        the live transition edges so far (:func:`~lexisg_jax.mapper.bridge.unit_ratio_sigma`)."""
+        return unit_ratio_sigma([float(e.measured[7]) for e in self.edges
+                                 if e.live and e.kind == EdgeKind.TRANSITION and e.inliers > 0 and not e.note])
 
     def _add_edge_record(self, edge: EdgeRecord) -> None:
         a, b = self.rooms[edge.a], self.rooms[edge.b]

@@ -1,0 +1,184 @@
+"""A failed room: the bridge over it says what is known, the map shows the failure.
+
+Unit checks of :mod:`lexisg_jax.mapper.bridge` and, through the mapper on the fake
+world (``tests/test_mapper_fakes.py``, slow-marked: tens of seconds each on 2 cores), a
+failed room with and without usable pairs across it: the edge, the map's components,
+the scene graph's failed node, the picture. The default run checks the same through
+the mapper in ``tests/test_mapper_streaming.py``.
+"""
+
+from __future__ import annotations
+
+import numpy as onp
+import pytest
+from jax import numpy as jnp
+
+from lexisg_jax.graph import EdgeKind
+from lexisg_jax.mapper.bridge import (
+    PRIOR_NOTE,
+    map_components,
+    motion_prior,
+    motion_rates,
+    release_scale,
+    unit_ratio_sigma,
+)
+from lexisg_jax.mapper.map_state import failed_room_poses
+from lexisg_jax.mapper.state import EdgeRecord
+from lexisg_jax.protocols import PairEstimate
+from lexisg_jax.scene_graph import FailureReason, validate_scene_graph
+from lexisg_jax.sim3 import Sim3
+
+from test_mapper_fakes import FailingReconstructor, FakeReconstructor, FakeWorld, frame_of, run_fake
+
+
+def _line_poses(n: int, step: float, turn: float = 0.0) -> onp.ndarray:
+    """Cameras moving ``step`` along x per frame, turning ``turn`` rad per frame about z."""
+    out = onp.zeros((n, 8))
+    for k in range(n):
+        out[k, :4] = [onp.cos(k * turn / 2), 0.0, 0.0, onp.sin(k * turn / 2)]
+        out[k, 4] = k * step
+    return out
+
+
+def test_motion_rates_are_path_and_turn_per_frame():
+    ids = onp.arange(0, 20, 2)  # keyframes every second frame
+    speed, rate = motion_rates(ids, _line_poses(10, 0.3, 0.05))
+    assert speed == pytest.approx(0.15)
+    assert rate == pytest.approx(0.025)
+    assert motion_rates(ids[:1], _line_poses(1, 0.3)) is None
+
+
+def test_motion_prior_places_the_next_anchor_at_the_last_camera_with_sigma_from_the_gap():
+    ids_a, poses_a = onp.arange(10), _line_poses(10, 0.1, 0.01)
+    ids_b, poses_b = onp.arange(40, 50), _line_poses(10, 0.1)
+    measured, info, note = motion_prior(ids_a, poses_a, ids_b, poses_b, 0.2, 10.0)
+    # Z_ab = (last camera of a) @ (first camera of b)^-1; b's first camera is the identity.
+    onp.testing.assert_allclose(measured, poses_a[-1], atol=1e-6)
+    sigma = 1.0 / onp.diag(info)
+    assert sigma[:3] == pytest.approx([0.1 * 31] * 3)  # 31 frames from 9 to 40
+    assert sigma[3:6] == pytest.approx([0.01 * 31] * 3)
+    assert sigma[6] == pytest.approx(0.2)
+    assert note.startswith(PRIOR_NOTE)
+    # A longer gap is less certain; no motion at all falls back (rotation at most pi).
+    _, info_long, _ = motion_prior(ids_a, poses_a, ids_b + 100, poses_b, 0.2, 10.0)
+    assert (onp.diag(info_long)[:6] < onp.diag(info)[:6]).all()
+    still = onp.tile(_line_poses(1, 0.0), (2, 1))
+    _, info_still, _ = motion_prior(onp.arange(2), still, onp.array([9]), still[:1], 0.2, 10.0)
+    assert 1.0 / onp.diag(info_still)[0] == pytest.approx(1e-3)
+    _, info_none, _ = motion_prior(onp.array([0]), still[:1], onp.array([9]), still[:1], 0.2, 10.0)
+    assert 1.0 / onp.diag(info_none)[0] == pytest.approx(10.0)
+    assert 1.0 / onp.diag(info_none)[3] == pytest.approx(onp.pi)
+
+
+def test_release_scale_keeps_the_other_axes_and_sets_the_scale_variance():
+    rng = onp.random.default_rng(0)
+    a = rng.normal(size=(7, 7))
+    info = a @ a.T + 7 * onp.eye(7)
+    s = onp.linalg.cholesky(info).T
+    out = release_scale(s, 0.5)
+    cov_in, cov_out = onp.linalg.inv(s.T @ s), onp.linalg.inv(out.T @ out)
+    onp.testing.assert_allclose(cov_out[:6, :6], cov_in[:6, :6], rtol=1e-9, atol=1e-12)
+    onp.testing.assert_allclose(cov_out[6], [0, 0, 0, 0, 0, 0, 0.25], atol=1e-12)
+
+
+def test_unit_ratio_sigma_is_the_spread_of_two_steps():
+    assert unit_ratio_sigma([0.1]) == pytest.approx(onp.log(2.0))
+    r = [0.0, 0.2, -0.2, 0.1]
+    assert unit_ratio_sigma(r) == pytest.approx(onp.sqrt(2.0) * onp.std(r, ddof=1))
+    assert unit_ratio_sigma([0.0, 0.0, 0.0]) == pytest.approx(0.05)
+
+
+def _edge(a: int, b: int, note: str = "", live: bool = True) -> EdgeRecord:
+    z = onp.zeros(0)
+    return EdgeRecord(a, b, EdgeKind.TRANSITION, onp.zeros(8), onp.eye(7), z, z, onp.zeros((0, 8)), z,
+                      note=note, live=live)
+
+
+def test_map_components_split_at_motion_prior_bridges_and_join_at_other_edges():
+    edges = [_edge(0, 2, PRIOR_NOTE + ": 30 frames"), _edge(2, 3), _edge(3, 5, PRIOR_NOTE), _edge(5, 6)]
+    assert map_components([0, 2, 3, 5, 6], edges) == [[0], [2, 3], [5, 6]]
+    joined = edges + [_edge(6, 0)]  # a loop closure back to the first room
+    assert map_components([0, 2, 3, 5, 6], joined) == [[0, 5, 6], [2, 3]]
+    assert map_components([0, 2, 3, 5, 6], edges + [_edge(6, 0, live=False)]) == [[0], [2, 3], [5, 6]]
+
+
+class _NoFarPairs:
+    """The fake models, except that pairs more than ``far`` frames apart are invalid (no
+    co-visibility): across a failed room no pair is usable."""
+
+    def __init__(self, base, far: int) -> None:
+        self.base, self.far = base, far
+
+    def reconstruct(self, images, frame_ids):
+        return self.base.reconstruct(images, frame_ids)
+
+    def relative_pose(self, images_p, images_q) -> PairEstimate:
+        est = self.base.relative_pose(images_p, images_q)
+        ok = [abs(frame_of(a) - frame_of(b)) <= self.far for a, b in zip(onp.asarray(images_p), onp.asarray(images_q))]
+        return PairEstimate(T_pq=est.T_pq, confidence=est.confidence, valid=jnp.asarray(ok))
+
+
+def _room_of(record, world) -> int:
+    return int(onp.bincount(world.room_ids[record.frame_ids]).argmax())
+
+
+def _fail_room_one(world: FakeWorld, far: int | None):
+    base = FailingReconstructor(FakeReconstructor(world), nan_on=60)
+    return run_fake(world, reconstructor=base if far is None else _NoFarPairs(base, far))
+
+
+@pytest.mark.slow
+def test_a_failed_room_without_pairs_is_bridged_by_a_motion_prior_and_shown(tmp_path):
+    world = FakeWorld(visits=(0, 1, 2, 3), frames_per_room=40)
+    result = _fail_room_one(world, far=10)
+    (failed,) = result.failed_rooms()
+    assert _room_of(failed, world) == 1
+    bridge = [e for e in result.live_edges() if e.note.startswith(PRIOR_NOTE)]
+    assert [(e.a, e.b) for e in bridge] == [(0, 2)]
+    # The next room's anchor sits where room 0's last camera was; the translation sigma
+    # covers the true motion across the failed room (honest), unlike the old sigma of 10.
+    sigma = 1.0 / onp.diag(bridge[0].sqrt_info)
+    truth = float(onp.linalg.norm(world.poses[result.rooms[2].frame_ids[0], 4:7]
+                                  - world.poses[result.rooms[0].frame_ids[-1], 4:7]))
+    assert 0.5 * truth < sigma[0] < 3.0 * truth
+    ids, _, poses = result.keyframes()
+    first_b = int(onp.searchsorted(ids, result.rooms[2].frame_ids[0]))
+    onp.testing.assert_allclose(poses[first_b, 4:7], poses[first_b - 1, 4:7], atol=0.5)
+    # Two components: nothing measured links room 0 to rooms 2 and 3.
+    assert result.components() == [[0], [2, 3]]
+    # The scene graph holds the failed room as a failed node with its frame range.
+    sg = validate_scene_graph(result.scene_graph)
+    slots = onp.flatnonzero(onp.asarray(sg.rooms.node_mask) & onp.asarray(sg.room_attrs.failed))
+    assert slots.size == 1
+    k = int(slots[0])
+    assert int(sg.room_attrs.failure_reason[k]) == FailureReason.RECONSTRUCTION
+    assert (int(sg.room_attrs.frame_start[k]), int(sg.room_attrs.frame_end[k])) == (failed.segment[0],
+                                                                                   failed.segment[1] + 1)
+    assert int(sg.room_attrs.point_count[k]) == 0
+    assert set(failed_room_poses(result)) == {failed.id}
+    # The picture draws it.
+    from lexisg_jax.viz import plot_top_down
+
+    assert plot_top_down(result, tmp_path / "map.png").stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_a_failed_room_with_pairs_across_it_leaves_only_the_unit_ratio_unobserved():
+    world = FakeWorld(visits=(0, 1, 2, 3), frames_per_room=40)
+    result = _fail_room_one(world, far=None)
+    bridge = [e for e in result.live_edges() if e.note == "bridge over a failed room"]
+    assert [(e.a, e.b) for e in bridge] == [(0, 2)]
+    (e,) = bridge
+    cov = onp.linalg.inv(e.sqrt_info.T @ e.sqrt_info)
+    assert cov[6, 6] == pytest.approx(onp.log(2.0) ** 2)  # one measured ratio so far: the default
+    assert cov[:6, :6].max() < 1e-2  # the pairs still fix translation and rotation
+    assert result.components() == [[0, 2, 3]]
+    # The failed node is a leaf: optimising the scene graph's rooms moves no live room.
+    from lexisg_jax.optim import OptimizerConfig, optimize
+
+    sg = result.scene_graph
+    solved, _ = optimize(sg.rooms, OptimizerConfig())
+    live = [r.node for r in result.live_rooms()]
+    onp.testing.assert_allclose(onp.asarray(solved.poses.wxyz_xyz_logs)[live][:, 4:],
+                                onp.asarray(Sim3(result.graph.poses.wxyz_xyz_logs).wxyz_xyz_logs)[live][:, 4:],
+                                atol=1e-4)
