@@ -175,9 +175,9 @@ def test_run_on_a_folder_of_plain_images_writes_graph_ply_trajectory_and_picture
 
 
 @pytest.mark.slow
-def test_demo_maps_the_rendered_pixels_with_the_image_front_end_by_default(capsys, tmp_path, image_entry):
+def test_demo_maps_the_rendered_pixels_with_the_image_front_end(capsys, tmp_path, image_entry):
     out = tmp_path / "demo"
-    code = cli.main(["demo", "--out", str(out), "--rooms", "3", "--no-progress"])
+    code = cli.main(["demo", "--out", str(out), "--front-end", "image", "--rooms", "3", "--no-progress"])
     text = capsys.readouterr().out
     assert code == cli.EXIT_OK, text
     assert "IMAGE-ONLY front end" in text and "objects from the SIMULATED segmenter" in text
