@@ -70,7 +70,7 @@ def test_front_end_entry_points_match_the_model_registry():
     from models.adapters import FRONT_ENDS
 
     found = front_end_entry_points()
-    assert set(found) == set(FRONT_ENDS) | {"simulated"}, "reinstall (pip install -e .) after editing entry points"
+    assert set(found) == set(FRONT_ENDS) | {"simulated", "image"}, "reinstall (pip install -e .) after editing entry points"
     for name, (_, target) in FRONT_ENDS.items():
         assert found[name].value == target
     assert callable(load_front_end_entry("simulated").make_simulated_frontend)
