@@ -29,8 +29,8 @@ def test_every_notebook_is_an_example_script():
     assert len(scripts) >= 5
 
 
-#: Executed in the default run (CI); the others are heavier and run with ``-m slow``.
-CI_NOTEBOOKS = ("quickstart_optimize",)
+#: Executed in the default run (CI), at the small size: every notebook.
+CI_NOTEBOOKS = tuple(p.stem for p in NOTEBOOKS)
 
 
 @pytest.fixture(scope="module")
