@@ -7,13 +7,13 @@ Run from the repository root:
 
 Three workloads, float64 throughout, each one jitted call:
 
-1. *hysteresis*: :func:`lexisg_jax.hysteresis.run_hysteresis` over 100,000 frames for
+1. *hysteresis*: :func:`lexisg_jax.rooms.hysteresis.run_hysteresis` over 100,000 frames for
    64 parameter sets (threshold, persistence, min_room_length and decay all vary) in
    one ``jax.vmap`` over the parameter axis;
-2. *fusion*: :func:`lexisg_jax.transition_edges.estimate_transition_edge` on 10,000
+2. *fusion*: :func:`lexisg_jax.rooms.transition_edges.estimate_transition_edge` on 10,000
    pairs (eq. 2 for every pair, then the robust Sim(3) mean), 30 % outliers; also
-   :func:`~lexisg_jax.transition_edges.fuse_sim3` alone on the same 10,000 estimates;
-3. *loop closure*: :func:`lexisg_jax.loop_closure.detect_loop_closure` of one
+   :func:`~lexisg_jax.rooms.transition_edges.fuse_sim3` alone on the same 10,000 estimates;
+3. *loop closure*: :func:`lexisg_jax.rooms.loop_closure.detect_loop_closure` of one
    60-image room against a database of 200 rooms of 60 images, 1024-d features.
 
 Prints one markdown table: compile time (first call, including tracing), warm
@@ -36,11 +36,11 @@ jax.config.update("jax_enable_x64", True)
 import numpy as onp  # noqa: E402
 from jax import numpy as jnp  # noqa: E402
 
-from lexisg_jax.hysteresis import hysteresis_params, run_hysteresis  # noqa: E402
-from lexisg_jax.loop_closure import RoomDatabase, detect_loop_closure  # noqa: E402
+from lexisg_jax.rooms.hysteresis import hysteresis_params, run_hysteresis  # noqa: E402
+from lexisg_jax.rooms.loop_closure import RoomDatabase, detect_loop_closure  # noqa: E402
 from lexisg_jax.protocols import PairEstimate  # noqa: E402
 from lexisg_jax.sim3 import Sim3  # noqa: E402
-from lexisg_jax.transition_edges import estimate_transition_edge, fuse_sim3  # noqa: E402
+from lexisg_jax.rooms.transition_edges import estimate_transition_edge, fuse_sim3  # noqa: E402
 
 TARGET_MS = 50.0
 
@@ -110,7 +110,7 @@ def fusion_case():
 def fuse_only_case():
     m = 10_000
     poses_i, poses_j, p, q, pairs = _pair_inputs(m)
-    from lexisg_jax.transition_edges import pair_room_transforms
+    from lexisg_jax.rooms.transition_edges import pair_room_transforms
 
     samples = jax.jit(pair_room_transforms)(poses_i, poses_j, p, q, pairs.T_pq)
     fn = jax.jit(lambda s: fuse_sim3(s))

@@ -16,7 +16,7 @@
 truth, whose z is up) is applied to every estimated position so both trajectories
 share a frame. Without it the map is turned by :func:`top_down_rotation` so that its
 estimated up (:attr:`MapResult.up`, the floor planes of the rooms, see
-:mod:`lexisg_jax.gravity`) points out of the picture: the view is along gravity, a
+:mod:`lexisg_jax.rooms.gravity`) points out of the picture: the view is along gravity, a
 floor plan, with or without ground truth; then about that axis by :func:`wall_yaw`, so
 the walls run along the picture's axes.
 """
@@ -31,7 +31,7 @@ from typing import Callable, Optional, Sequence
 import numpy as onp
 
 from .graph import EdgeKind
-from .gravity import quat_wxyz_to_matrix, top_down_rotation
+from .rooms.gravity import quat_wxyz_to_matrix, top_down_rotation
 from .mapper.bridge import PRIOR_NOTE
 from .mapper.map_state import failed_room_poses
 from .mapper.objects import apply_params

@@ -115,7 +115,7 @@ def test_noise_off_gives_one_object_per_visible_object(demo):
 
 def test_run_without_ground_truth_draws_a_gravity_aligned_floor_plan(demo, tmp_path, capsys):
     from lexisg_jax.export import load_map
-    from lexisg_jax.gravity import quat_wxyz_to_matrix
+    from lexisg_jax.rooms.gravity import quat_wxyz_to_matrix
     from lexisg_jax.io.dataset import load_dataset
     from lexisg_jax.mapper.evaluation import score_map
     from lexisg_jax.viz import top_down_axis

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from lexisg_jax.cues import (
+from lexisg_jax.rooms.cues import (
     DEFAULT_INTERIOR_PROMPTS,
     DEFAULT_TRANSITION_PROMPTS,
     cue_scores,

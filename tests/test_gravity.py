@@ -6,7 +6,7 @@ import numpy as onp
 import pytest
 from scipy.spatial.transform import Rotation
 
-from lexisg_jax.gravity import RoomUp, estimate_map_up, estimate_room_up, quat_wxyz_to_matrix, top_down_rotation
+from lexisg_jax.rooms.gravity import RoomUp, estimate_map_up, estimate_room_up, quat_wxyz_to_matrix, top_down_rotation
 
 
 def _deg(a, b):

@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from lexisg_jax.errors import LexisgError
-from lexisg_jax.hysteresis import (
+from lexisg_jax.rooms.hysteresis import (
     hysteresis_params,
     hysteresis_step,
     hysteresis_step_jit,

@@ -14,7 +14,7 @@ import pytest
 pytest.importorskip("pycolmap", reason="the image front-end needs the 'image' extra (pycolmap)")
 
 import lexisg_jax.cli as cli  # noqa: E402
-from lexisg_jax.cues import (  # noqa: E402
+from lexisg_jax.rooms.cues import (  # noqa: E402
     DEFAULT_INTERIOR_PROMPTS,
     DEFAULT_TEMPERATURE,
     DEFAULT_TRANSITION_PROMPTS,

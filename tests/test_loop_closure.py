@@ -9,7 +9,7 @@ import pytest
 
 from lexisg_jax.errors import LexisgError
 from lexisg_jax.graph import EdgeKind, make_room_graph
-from lexisg_jax.loop_closure import (
+from lexisg_jax.rooms.loop_closure import (
     database_add,
     database_remove,
     detect_loop_closure,

@@ -1,5 +1,5 @@
 """Loop closure through the streaming mapper: detection over the padded room database,
-the verified merge (:mod:`lexisg_jax.loop_merge`), accepted and rejected.
+the verified merge (:mod:`lexisg_jax.rooms.loop_merge`), accepted and rejected.
 
 Fakes (``tests/test_mapper_fakes.py``): 8 x 8 images carrying their frame id, a
 ground-truth reconstructor; the walk 0, 1, 2, 1, 0 revisits rooms 1 and 0.
@@ -12,7 +12,7 @@ from jax import numpy as jnp
 from scipy.spatial.transform import Rotation
 
 from lexisg_jax.graph import EdgeKind
-from lexisg_jax.loop_merge import merged_batch
+from lexisg_jax.rooms.loop_merge import merged_batch
 from lexisg_jax.mapper.config import MapperConfig
 from lexisg_jax.mapper.state import RoomStatus
 from lexisg_jax.protocols import RoomReconstruction

@@ -83,7 +83,7 @@ class FakeEncoder:
         self.noise = noise
 
     def encode_text(self, prompts: Sequence[str]):
-        from lexisg_jax.cues import DEFAULT_TRANSITION_PROMPTS
+        from lexisg_jax.rooms.cues import DEFAULT_TRANSITION_PROMPTS
 
         out = onp.zeros((len(prompts), self.dim))
         for k, p in enumerate(prompts):

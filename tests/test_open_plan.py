@@ -10,7 +10,7 @@ import pytest
 
 from lexisg_jax import LexisgError
 from lexisg_jax.mapper.config import MapperConfig
-from lexisg_jax.open_plan import OpenPlanConfig, split_open_plan
+from lexisg_jax.rooms.open_plan import OpenPlanConfig, split_open_plan
 from test_mapper_fakes import FakeReconstructor, FakeWorld, run_fake
 
 HEIGHT = 2.6

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from lexisg_jax.errors import LexisgError
-from lexisg_jax.room_batches import close_segment, room_batches, room_segments
+from lexisg_jax.rooms.batches import close_segment, room_batches, room_segments
 
 T = 80
 CAP = T  # room capacity: enough for a trigger on every frame

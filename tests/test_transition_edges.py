@@ -13,7 +13,7 @@ from jaxlie import SO3
 from lexisg_jax.errors import LexisgError
 from lexisg_jax.protocols import PairEstimate
 from lexisg_jax.sim3 import Sim3
-from lexisg_jax.transition_edges import (
+from lexisg_jax.rooms.transition_edges import (
     EdgeFusionParams,
     boundary_pairs,
     estimate_transition_edge,

@@ -11,9 +11,9 @@ import jax_dataclasses as jdc
 from jax import numpy as jnp
 
 from ..graph import RoomEdges, RoomPoseGraph
-from ..hysteresis import HysteresisParams
+from ..rooms.hysteresis import HysteresisParams
 from ..sim3 import Sim3
-from ..transition_edges import EdgeFusionParams, fuse_sim3
+from ..rooms.transition_edges import EdgeFusionParams, fuse_sim3
 from .scene_batch import OUTLIER_SIGMA, SceneBatch
 
 __all__ = ["Knobs", "build_graphs"]

@@ -17,11 +17,11 @@ over stacked knobs, one compile for the whole grid):
     iteration counts can differ a little from ``OptimizerConfig(robust_scale=k)``
     (LM's damping is not scale invariant). Needs ``config.robust_loss``.
 ``fusion``
-    :class:`~lexisg_jax.transition_edges.EdgeFusionParams`, or ``None``: with them every
+    :class:`~lexisg_jax.rooms.transition_edges.EdgeFusionParams`, or ``None``: with them every
     edge's measurement and square-root information are the robust fusion of its ``P``
-    pair estimates (:func:`~lexisg_jax.transition_edges.fuse_sim3`); simulated scenes.
+    pair estimates (:func:`~lexisg_jax.rooms.transition_edges.fuse_sim3`); simulated scenes.
 ``hysteresis``
-    :class:`~lexisg_jax.hysteresis.HysteresisParams` replayed over the stored cue
+    :class:`~lexisg_jax.rooms.hysteresis.HysteresisParams` replayed over the stored cue
     scores, or ``None``.
 
 What comes back (:class:`Scores`, one entry per scene, or per grid point and scene):
@@ -45,11 +45,11 @@ import numpy as onp
 from jax import numpy as jnp
 
 from ..errors import LexisgError
-from ..hysteresis import hysteresis_params, run_hysteresis
+from ..rooms.hysteresis import hysteresis_params, run_hysteresis
 from ..metrics.ate import ate
 from ..optim import OptimizerConfig, optimize
 from ..sim3 import Sim3
-from ..transition_edges import EdgeFusionParams
+from ..rooms.transition_edges import EdgeFusionParams
 from .graphs import Knobs, build_graphs
 from .scene_batch import SceneBatch
 
@@ -185,7 +185,7 @@ def grid(
 
     ``fusion`` maps float fields of :class:`EdgeFusionParams` to values (e.g.
     ``{"outlier_cutoff": [3, 5, 8]}``); ``hysteresis`` maps arguments of
-    :func:`~lexisg_jax.hysteresis.hysteresis_params` to values (``threshold``,
+    :func:`~lexisg_jax.rooms.hysteresis.hysteresis_params` to values (``threshold``,
     ``release``, ``persistence``, ``decay``, ``min_room_length``).
     """
     axes: list[tuple[str, Sequence]] = [("noise_scale", noise_scale), ("robust_scale", robust_scale)]

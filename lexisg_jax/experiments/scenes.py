@@ -10,11 +10,11 @@ compiled call at another noise level:
   recovered exactly from the generated measurement),
 * ``pair_noise`` / ``pair_outlier``: ``P`` per-frame pair estimates of every edge
   (inliers ``rel exp(sigma * eps_p)``, outliers ``rel exp(garbage)``), for sweeps of
-  the transition-fusion settings (:func:`lexisg_jax.transition_edges.fuse_sim3`),
+  the transition-fusion settings (:func:`lexisg_jax.rooms.transition_edges.fuse_sim3`),
 * ``cue_scores`` / ``boundaries``: a SIMULATED per-frame room-transition score of a
   walk through the scene's rooms (low inside a room, a burst at each door crossing,
   plus spurious spikes) and the true first frame of every room after the first, for
-  replaying the hysteresis (:func:`lexisg_jax.hysteresis.run_hysteresis`).
+  replaying the hysteresis (:func:`lexisg_jax.rooms.hysteresis.run_hysteresis`).
 
 Scenes read from files (:func:`scenes_from_graphs`, :func:`scenes_from_g2o`) keep
 their measurements as they are (no noise re-draw, no fusion samples, no cue scores),

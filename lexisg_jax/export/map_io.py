@@ -6,7 +6,7 @@ Format: a folder with
   record's scalar fields and status / reason, every edge record's scalars, object
   labels and track ids, timings, the optimiser log, and ``up``: the map's estimated
   gravity-up, world frame, with each room's in its ``rooms`` entry, room frame, and its
-  source, see :mod:`lexisg_jax.gravity`);
+  source, see :mod:`lexisg_jax.rooms.gravity`);
 * ``scene_graph.npz``: every array, stored with its dtype (lossless): the room
   graph (``graph/...``), per room ``rooms/<id>/<field>`` (frame ids, local poses,
   points, colours, features, boundary depths, objects), per edge

@@ -15,7 +15,7 @@ Layout of the :class:`spark_dsg.DynamicSceneGraph`:
   Spark-DSG edge, which is undirected and unique per pair), and room-object for
   every object (parent).
 * Graph metadata: ``{"source": "lexisg_jax", "failed_rooms": {id: reason}, "up": [x, y, z]}``
-  (``up``: the map's estimated gravity-up in the world frame, :mod:`lexisg_jax.gravity`;
+  (``up``: the map's estimated gravity-up in the world frame, :mod:`lexisg_jax.rooms.gravity`;
   empty without a live room).
 
 ``spark_dsg`` is imported lazily: only this module needs it.
@@ -31,7 +31,7 @@ import numpy as onp
 
 from ..errors import LexisgError
 from ..mapper.state import MapResult
-from ..gravity import quat_wxyz_to_matrix
+from ..rooms.gravity import quat_wxyz_to_matrix
 
 __all__ = ["save_spark_dsg", "to_spark_dsg"]
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import dataclasses
 from typing import Tuple
 
-from ..cues import DEFAULT_INTERIOR_PROMPTS, DEFAULT_TEMPERATURE, DEFAULT_TRANSITION_PROMPTS
+from ..rooms.cues import DEFAULT_INTERIOR_PROMPTS, DEFAULT_TEMPERATURE, DEFAULT_TRANSITION_PROMPTS
 from ..errors import field_error
-from ..room_batches import DEFAULT_MAX_BATCH, DEFAULT_OVERLAP
+from ..rooms.batches import DEFAULT_MAX_BATCH, DEFAULT_OVERLAP
 from .objects import ObjectConfig
 
 __all__ = ["MapperConfig", "MODES"]
@@ -24,9 +24,9 @@ class MapperConfig:
 
     Room cutting (III.C)
         ``transition_prompts`` / ``interior_prompts`` / ``temperature`` feed
-        :func:`lexisg_jax.cues.cue_scores`; ``threshold``, ``release``,
+        :func:`lexisg_jax.rooms.cues.cue_scores`; ``threshold``, ``release``,
         ``persistence``, ``decay`` and ``min_room_length`` feed
-        :func:`lexisg_jax.hysteresis.hysteresis_params` (the entry trigger: a
+        :func:`lexisg_jax.rooms.hysteresis.hysteresis_params` (the entry trigger: a
         sustained cue ends the room). ``exit_trigger`` (our addition, not in the
         paper) also ends a segment once the cue has been absent for
         ``exit_persistence`` frames after an entry trigger, so a corridor, itself a
@@ -44,7 +44,7 @@ class MapperConfig:
         ``loop_closure`` on/off, ``tau_s`` (cosine similarity of an image pair),
         ``tau_r`` (pairs above ``tau_s`` needed), ``loop_exclude_recent`` (the last
         rooms, which share a boundary with the new one, are never candidates).
-        Verification (:mod:`lexisg_jax.merge_check`): the merged
+        Verification (:mod:`lexisg_jax.rooms.merge_check`): the merged
         reconstruction must agree with each room (``merge_max_rotation`` degrees
         between relative rotations, ``merge_max_scale_spread`` of the distance
         ratios) and the new room's points must overlap the old room's frames
@@ -73,7 +73,7 @@ class MapperConfig:
     Open plan
         ``open_plan_split`` (off by default): after reconstruction, a room whose floor
         footprint is longer than one functional room is split in two areas
-        (:func:`lexisg_jax.open_plan.split_open_plan`; ``RoomRecord.areas``). On
+        (:func:`lexisg_jax.rooms.open_plan.split_open_plan`; ``RoomRecord.areas``). On
         simulated apartments it raises room precision and lowers recall slightly, also
         on worlds without open plan (``benchmarks/results/open_plan.md``).
     Maps

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Dict, List, Optional, Tuple
 import numpy as onp
 
 from ..graph import EdgeKind, RoomPoseGraph
-from ..gravity import MapUp, estimate_map_up, estimate_room_up, quat_wxyz_to_matrix
+from ..rooms.gravity import MapUp, estimate_map_up, estimate_room_up, quat_wxyz_to_matrix
 from .config import MapperConfig
 from .objects import RoomObjects, empty_room_objects
 
@@ -280,7 +280,7 @@ class MapResult:
 
     # --- gravity ---------------------------------------------------------------------
     def gravity(self) -> Optional[MapUp]:
-        """The up estimate of every live room and of the map (:mod:`lexisg_jax.gravity`),
+        """The up estimate of every live room and of the map (:mod:`lexisg_jax.rooms.gravity`),
         computed from the current room poses on first use and cached."""
         key = (tuple(r.id for r in self.live_rooms()), onp.asarray(self.graph.poses.wxyz_xyz_logs).tobytes())
         cached = self.__dict__.get("_gravity")

@@ -2,12 +2,12 @@
 
 Per frame (:meth:`StreamingMapper.add_frame`): the cue encoder embeds the image, the
 frame is scored against the transition / interior prompts
-(:func:`lexisg_jax.cues.cue_scores`) and the hysteresis detector advances by one step
-(:func:`lexisg_jax.hysteresis.hysteresis_step`, the streaming form of the scan; one
+(:func:`lexisg_jax.rooms.cues.cue_scores`) and the hysteresis detector advances by one step
+(:func:`lexisg_jax.rooms.hysteresis.hysteresis_step`, the streaming form of the scan; one
 jitted call does both). On a trigger the open segment is finalised:
 
 1. **Batch** (III.C): the segment's frames are subsampled to ``max_batch`` with
-   :func:`lexisg_jax.room_batches.subsample_segment` (overlap frames at both ends kept);
+   :func:`lexisg_jax.rooms.batches.subsample_segment` (overlap frames at both ends kept);
    the last ``overlap`` frames are carried into the next segment.
 2. **Reconstruct once** through the :class:`~lexisg_jax.protocols.Reconstructor`.
    An exception or a non-finite result marks the room *failed* with the reason; the
@@ -17,7 +17,7 @@ jitted call does both). On a trigger the open segment is finalised:
    batch frames of the previous room and the first ``pair_frames`` of this one;
    ``T_pq`` from ``relative_pose`` (a pair of one and the same stream frame, an
    overlap frame, is the identity without a model call), fused robustly
-   (:func:`lexisg_jax.transition_edges.estimate_transition_edge`).
+   (:func:`lexisg_jax.rooms.transition_edges.estimate_transition_edge`).
    *Scale*: a pair model carries no room scale (two images cannot say in which units
    each room was reconstructed), so the log-scale of every ``T_pq`` is set to the
    ratio of the two rooms' units, measured on the frames both batches share (the
@@ -25,12 +25,12 @@ jitted call does both). On a trigger the open segment is finalised:
    frames (a bridge over a failed room) the model's own scale is kept.
    The new node's initial pose is the previous room's pose composed with the edge.
 4. **Loop closure** (III.E, rooms mode): the room's image features go into the padded
-   :class:`~lexisg_jax.loop_closure.RoomDatabase` and one jitted
-   :func:`~lexisg_jax.loop_closure.detect_loop_closure` finds the stored room with more
+   :class:`~lexisg_jax.rooms.loop_closure.RoomDatabase` and one jitted
+   :func:`~lexisg_jax.rooms.loop_closure.detect_loop_closure` finds the stored room with more
    than ``tau_r`` image pairs above cosine ``tau_s`` (the room itself and the last
-   ``loop_exclude_recent`` rooms excluded). :func:`lexisg_jax.loop_merge.merge_loop_closure`
+   ``loop_exclude_recent`` rooms excluded). :func:`lexisg_jax.rooms.loop_merge.merge_loop_closure`
    reconstructs the union of both image sets again, verifies it geometrically
-   (:mod:`lexisg_jax.merge_check`) and re-estimates every edge of either room against
+   (:mod:`lexisg_jax.rooms.merge_check`) and re-estimates every edge of either room against
    it from the edges' stored pairs; only if all that holds are both nodes replaced by
    the merged one and their edges by loop-closure edges. Rejections (with the reason)
    are listed in ``StreamingMapper.merge_rejections`` and ``MapResult.merge_rejections``.
@@ -63,19 +63,19 @@ import jax_dataclasses as jdc
 import numpy as onp
 from jax import numpy as jnp
 
-from ..cues import CuePrompts, cue_scores, encode_cue_prompts
+from ..rooms.cues import CuePrompts, cue_scores, encode_cue_prompts
 from ..errors import LexisgError, field_error
 from ..graph import EdgeKind, RoomPoseGraph, add_edge, add_room, capacity_bucket, empty_room_graph, reserve
-from ..loop_closure import (
+from ..rooms.loop_closure import (
     LoopClosureParams,
     RoomDatabase,
     database_add,
     detect_loop_closure,
     empty_room_database,
 )
-from ..loop_merge import NEW_ROOM, MergeResult, merge_loop_closure
-from ..hysteresis import HysteresisState, hysteresis_params, hysteresis_step, initial_hysteresis_state
-from ..open_plan import split_open_plan
+from ..rooms.loop_merge import NEW_ROOM, MergeResult, merge_loop_closure
+from ..rooms.hysteresis import HysteresisState, hysteresis_params, hysteresis_step, initial_hysteresis_state
+from ..rooms.open_plan import split_open_plan
 from ..optim import OptimizerConfig, optimize
 from ..protocols import (
     CueEncoder,
@@ -84,11 +84,11 @@ from ..protocols import (
     Reconstructor,
     RoomReconstruction,
 )
-from ..room_batches import subsample_segment
-from ..room_edges import IDENTITY_PARAMS as _IDENTITY
-from ..room_edges import fuse_stored_pairs, scale_ratio
+from ..rooms.batches import subsample_segment
+from ..rooms.edges import IDENTITY_PARAMS as _IDENTITY
+from ..rooms.edges import fuse_stored_pairs, scale_ratio
 from ..sim3 import Sim3
-from ..transition_edges import EdgeFusionParams
+from ..rooms.transition_edges import EdgeFusionParams
 from .bridge import motion_prior, release_scale, unit_ratio_sigma
 from .config import MapperConfig
 from .object_fusion import fuse_map_objects
@@ -107,7 +107,7 @@ def _cue_step(
 
     Returns ``(state, exit_state, trigger, exit_trigger, score, confidence)``.
 
-    *Entry* (the paper's rule, :func:`lexisg_jax.hysteresis.hysteresis_step`): a
+    *Entry* (the paper's rule, :func:`lexisg_jax.rooms.hysteresis.hysteresis_step`): a
     sustained transition cue ends the room. *Exit* (``exit_state = (confidence,
     armed)``): armed only by an entry trigger, it counts frames below the threshold
     and fires after ``exit_persistence`` of them, so the stretch of sustained cue
@@ -648,7 +648,7 @@ class StreamingMapper:
                               jnp.asarray(edge.sqrt_info), edge.kind)
         self.edges.append(edge)
 
-    # --- loop closure (lexisg_jax.loop_closure, lexisg_jax.loop_merge) ------------------
+    # --- loop closure (lexisg_jax.rooms.loop_closure, lexisg_jax.rooms.loop_merge) ------------------
     def _store_features(self, record: RoomRecord) -> bool:
         """Add a live room to the loop-closure database; False if its features are unusable."""
         if record.features is None:
@@ -664,7 +664,7 @@ class StreamingMapper:
         return True
 
     def _loop_candidate(self, record: RoomRecord) -> Optional[RoomRecord]:
-        """The stored room ``record`` revisits (:func:`~lexisg_jax.loop_closure.detect_loop_closure`),
+        """The stored room ``record`` revisits (:func:`~lexisg_jax.rooms.loop_closure.detect_loop_closure`),
         or None. The room itself and the last ``loop_exclude_recent`` live rooms before it
         (they share its boundary) are excluded."""
         cfg = self.config
@@ -684,7 +684,7 @@ class StreamingMapper:
 
     def _try_loop_closure(self, new: RoomRecord) -> Optional[RoomRecord]:
         """Merge ``new`` with the room it revisits, if verification holds
-        (:func:`~lexisg_jax.loop_merge.merge_loop_closure`); the merged record or None."""
+        (:func:`~lexisg_jax.rooms.loop_merge.merge_loop_closure`); the merged record or None."""
         old = self._loop_candidate(new)
         if old is None:
             return None

@@ -13,7 +13,7 @@ the default of ``lexisg run`` and ``lexisg demo``. :func:`make_image_frontend` b
 
 How novelty becomes a cue score. The mapper scores a frame by a softmax over its
 cosine similarity to the *transition* and *interior* prompt embeddings
-(:func:`lexisg_jax.cues.cue_scores`, temperature ``tau``). This encoder embeds every
+(:func:`lexisg_jax.rooms.cues.cue_scores`, temperature ``tau``). This encoder embeds every
 transition prompt as the unit vector ``e_0`` and every interior prompt as ``e_1`` (a
 pixel descriptor has no text space, see :mod:`.cues`). A frame's feature is
 ``[w cos(a), w sin(a), sqrt(1 - w^2) d]`` with ``d`` the 88-D appearance descriptor
@@ -42,7 +42,7 @@ import jax
 import numpy as np
 from jax import numpy as jnp
 
-from lexisg_jax.cues import DEFAULT_TEMPERATURE, DEFAULT_TRANSITION_PROMPTS
+from lexisg_jax.rooms.cues import DEFAULT_TEMPERATURE, DEFAULT_TRANSITION_PROMPTS
 from lexisg_jax.errors import LexisgError
 from lexisg_jax.protocols import check_images
 

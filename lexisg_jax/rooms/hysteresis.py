@@ -46,7 +46,7 @@ import jax_dataclasses as jdc
 import numpy as onp
 from jax import numpy as jnp
 
-from .errors import field_error
+from ..errors import field_error
 
 __all__ = [
     "HysteresisParams",
@@ -95,7 +95,7 @@ def hysteresis_params(
     release: float | None = None,
     dtype: object = None,
 ) -> HysteresisParams:
-    """Validated parameters (defaults suit the softmax score of :mod:`lexisg_jax.cues`).
+    """Validated parameters (defaults suit the softmax score of :mod:`lexisg_jax.rooms.cues`).
 
     ``release`` defaults to ``threshold``. Arguments may be arrays of one common shape
     (a parameter sweep).

@@ -1,8 +1,8 @@
 """Geometric verification of a loop-closure merge (numpy, outside jit).
 
 A merge of rooms ``old`` and ``new`` is proposed when their image features match
-(:func:`lexisg_jax.loop_closure.detect_loop_closure`); the union of their frames is
-reconstructed again (:func:`lexisg_jax.loop_merge.merge_loop_closure`). The merged
+(:func:`lexisg_jax.rooms.loop_closure.detect_loop_closure`); the union of their frames is
+reconstructed again (:func:`lexisg_jax.rooms.loop_merge.merge_loop_closure`). The merged
 reconstruction is accepted only if
 
 1. **it agrees with each room**: for the frames it shares with a room, the relative

@@ -21,7 +21,7 @@ building sit around 0.6-0.85 -- and ``tau_r = 10`` pairs (of up to 60 x 60).
 Merge
 -----
 A candidate is merged, after geometric verification, by
-:func:`lexisg_jax.loop_merge.merge_loop_closure`, which also updates this database.
+:func:`lexisg_jax.rooms.loop_merge.merge_loop_closure`, which also updates this database.
 """
 
 from __future__ import annotations
@@ -35,9 +35,9 @@ import numpy as onp
 from jax import numpy as jnp
 
 from .cues import _NORM_EPS, check_features, normalize_features
-from .errors import field_error
-from .graph import RoomPoseGraph, capacity_bucket
-from .protocols import check_frame_ids
+from ..errors import field_error
+from ..graph import RoomPoseGraph, capacity_bucket
+from ..protocols import check_frame_ids
 from .transition_edges import EdgeFusionParams
 
 __all__ = [
@@ -83,7 +83,7 @@ class RoomDatabase:
 
 @dataclasses.dataclass(frozen=True)
 class LoopClosureParams:
-    """Settings of detection and of the verified merge (:mod:`lexisg_jax.loop_merge`)."""
+    """Settings of detection and of the verified merge (:mod:`lexisg_jax.rooms.loop_merge`)."""
 
     tau_s: float = DEFAULT_TAU_S
     tau_r: int = DEFAULT_TAU_R
@@ -94,7 +94,7 @@ class LoopClosureParams:
     max_pairs: int = 36
     """Most stored frame pairs fused into one re-estimated edge (the newest)."""
     max_rotation: float = 10.0
-    """Geometric verification (:mod:`lexisg_jax.merge_check`): degrees between relative rotations."""
+    """Geometric verification (:mod:`lexisg_jax.rooms.merge_check`): degrees between relative rotations."""
     max_scale_spread: float = 0.15
     """Geometric verification: spread of the camera-distance ratios."""
     min_overlap: float = 0.25

@@ -77,11 +77,11 @@ import jax_dataclasses as jdc
 import numpy as onp
 from jax import numpy as jnp
 
-from .errors import field_error
-from .protocols import PairEstimate
+from ..errors import field_error
+from ..protocols import PairEstimate
 from jaxlie import SO3
 
-from .sim3 import Sim3
+from ..sim3 import Sim3
 
 __all__ = [
     "EdgeFusionParams",

@@ -1,6 +1,6 @@
 """A verified loop-closure merge of two rooms (paper III.E); eager, host side.
 
-When :func:`lexisg_jax.loop_closure.detect_loop_closure` finds that a new room
+When :func:`lexisg_jax.rooms.loop_closure.detect_loop_closure` finds that a new room
 revisits a stored one, :func:`merge_loop_closure`
 
 1. picks the **merged batch**: the union of both rooms' frames, at most
@@ -8,10 +8,10 @@ revisits a stored one, :func:`merge_loop_closure`
    frames of the stored pairs of every edge of either room (:func:`merged_batch`);
    the merged room must start at the old room's first frame (its anchor);
 2. **reconstructs** it once (the one model call of a merge);
-3. **verifies** it geometrically (:func:`lexisg_jax.merge_check.merge_disagreement`):
+3. **verifies** it geometrically (:func:`lexisg_jax.rooms.merge_check.merge_disagreement`):
    it agrees with each room's own reconstruction, and the two visits overlap in it;
 4. **re-estimates every edge** of either room against the merged room from the
-   edge's stored frame pairs (:func:`lexisg_jax.room_edges.fuse_stored_pairs`, the
+   edge's stored frame pairs (:func:`lexisg_jax.rooms.edges.fuse_stored_pairs`, the
    scale ratio from the depth of shared frames); edges to the same neighbour in the
    same direction become one edge from their newest ``max_pairs`` pairs; an edge
    between the two merged rooms disappears;
@@ -35,12 +35,12 @@ from typing import Callable, Dict, List, Mapping, Optional, Protocol, Sequence, 
 import numpy as onp
 from jax import numpy as jnp
 
-from .graph import EdgeKind, RoomPoseGraph, add_edge, merge_rooms, reserve
+from ..graph import EdgeKind, RoomPoseGraph, add_edge, merge_rooms, reserve
 from .loop_closure import LoopClosureParams, RoomDatabase, database_add, database_remove
 from .merge_check import merge_disagreement
-from .protocols import RoomReconstruction
-from .room_edges import fuse_stored_pairs, scale_ratio
-from .sim3 import Sim3
+from ..protocols import RoomReconstruction
+from .edges import fuse_stored_pairs, scale_ratio
+from ..sim3 import Sim3
 
 __all__ = ["NEW_ROOM", "MergeResult", "MergeRoom", "MergedEdge", "StoredEdge", "apply_merge", "merge_loop_closure",
            "merged_batch"]

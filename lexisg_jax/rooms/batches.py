@@ -32,7 +32,7 @@ import jax_dataclasses as jdc
 import numpy as onp
 from jax import numpy as jnp
 
-from .errors import field_error
+from ..errors import field_error
 
 __all__ = [
     "DEFAULT_MAX_BATCH",

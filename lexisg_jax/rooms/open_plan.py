@@ -1,11 +1,11 @@
 """Open-plan rooms: split a reconstructed room batch that spans two functional areas.
 
-Room cuts come from doorway cues (:mod:`lexisg_jax.hysteresis`). Two areas joined by a
+Room cuts come from doorway cues (:mod:`lexisg_jax.rooms.hysteresis`). Two areas joined by a
 wide opening with no frame (a living room open to its kitchen) give no cue, so one
 room batch covers both: the paper's stated limitation. This check looks at the
 geometry of one reconstructed room, after reconstruction, with no ground truth:
 
-1. **Up and floor.** The room's up comes from :func:`lexisg_jax.gravity.estimate_room_up`
+1. **Up and floor.** The room's up comes from :func:`lexisg_jax.rooms.gravity.estimate_room_up`
    (floor plane, or the cameras' mean down axis). The floor and ceiling heights are
    low and high percentiles of the point heights; their difference ``H`` is the
    unit of every threshold below, so the test is scale-free (a monocular room has
@@ -35,7 +35,7 @@ from typing import Optional, Tuple
 import numpy as onp
 from scipy import ndimage
 
-from .errors import field_error
+from ..errors import field_error
 from .gravity import estimate_room_up
 
 __all__ = ["OpenPlanConfig", "OpenPlanSplit", "split_open_plan"]

@@ -2,10 +2,10 @@
 
 A room-room edge is fused from frame pairs ``(p, q)``: ``p`` a frame of room ``a``,
 ``q`` of room ``b`` (both given by stream id), with the pair model's ``T_pq``
-(:func:`lexisg_jax.transition_edges.estimate_transition_edge`, paper eq. 2).
+(:func:`lexisg_jax.rooms.transition_edges.estimate_transition_edge`, paper eq. 2).
 The mapper stores those pairs with each edge, so a loop-closure merge re-estimates
 the edges of both merged rooms against the merged room without calling a model again
-(:mod:`lexisg_jax.loop_merge`).
+(:mod:`lexisg_jax.rooms.loop_merge`).
 
 *Scale*: a pair model carries no room scale (two images cannot say in which units
 each room was reconstructed), so the log-scale of every ``T_pq`` is set to the ratio
@@ -24,8 +24,8 @@ import jax
 import numpy as onp
 from jax import numpy as jnp
 
-from .protocols import PairEstimate
-from .sim3 import Sim3
+from ..protocols import PairEstimate
+from ..sim3 import Sim3
 from .transition_edges import EdgeFusionParams, FusedEdge, estimate_transition_edge
 
 __all__ = ["IDENTITY_PARAMS", "depth_ratio", "fuse_stored_pairs", "scale_ratio"]

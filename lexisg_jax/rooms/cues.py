@@ -18,7 +18,7 @@ with ``c_k`` the cosine similarity to prompt ``k``. It lies in ``[0, 1]``, is ab
 exactly when transition prompts dominate, and does not depend on the (narrow,
 model-specific) absolute range of cosine similarities. The margin
 ``max_transition c - max_interior c`` is returned too. Both feed
-:mod:`lexisg_jax.hysteresis`, which decides when a sustained cue is a transition.
+:mod:`lexisg_jax.rooms.hysteresis`, which decides when a sustained cue is a transition.
 """
 
 from __future__ import annotations
@@ -30,8 +30,8 @@ import jax_dataclasses as jdc
 import numpy as onp
 from jax import numpy as jnp
 
-from .errors import field_error
-from .protocols import CueEncoder
+from ..errors import field_error
+from ..protocols import CueEncoder
 
 __all__ = [
     "DEFAULT_INTERIOR_PROMPTS",
