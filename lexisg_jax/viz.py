@@ -1,6 +1,8 @@
 """Pictures of a map (matplotlib, PNG) and an optional rerun 3D view.
 
-* :func:`plot_top_down`: room clouds coloured by room (x-y plane), the estimated
+* :func:`plot_top_down`: room clouds coloured by room (x-y plane; each open-plan area
+  of a split room coloured and labelled as a room, ``R3a``, ``R3b``, joined to its
+  room's first area by a dotted purple line), the estimated
   keyframe trajectory and, if given, the ground-truth one; the room graph's edges
   between room centres (transition edges solid, loop-closure edges dashed); object
   centroids with their labels; failed rooms as red crosses where the scene graph
@@ -36,6 +38,7 @@ from .mapper.bridge import PRIOR_NOTE
 from .mapper.map_state import failed_room_poses
 from .mapper.objects import apply_params
 from .mapper.state import MapResult
+from .rooms.open_plan import map_areas
 
 __all__ = ["log_rerun", "plot_timeline", "plot_top_down", "top_down_axis", "wall_yaw"]
 
@@ -127,21 +130,29 @@ def plot_top_down(
     plt = _pyplot()
     view = _view(result, align)
     rooms = result.live_rooms()
-    colors = _room_colors(len(rooms))
+    areas = map_areas(result)
+    colors = _room_colors(len(areas))
     fig, ax = plt.subplots(figsize=(11, 8), dpi=110)
     centres = {}
     rng = onp.random.default_rng(0)
-    for c, room in zip(colors, rooms):
-        pts = view(result.room_points_world(room))
+    drawn = set()
+    for c, area in zip(colors, areas):
+        pts = view(result.room_points_world(area.room)[area.rows])
         if pts.shape[0] > max_points_per_room:
             pts = pts[rng.choice(pts.shape[0], max_points_per_room, replace=False)]
         if pts.shape[0]:
             ax.scatter(pts[:, 0], pts[:, 1], s=1.0, color=c, alpha=0.35, linewidths=0)
-            centres[room.id] = onp.median(pts, axis=0)
-            ax.annotate(f"R{room.id}", centres[room.id][:2], fontsize=9, weight="bold", color="k",
-                        ha="center", va="center",
+            centre = onp.median(pts, axis=0)
+            if area.area == 0:
+                centres[area.room.id] = centre
+            elif area.room.id in centres:  # an open-plan area: a dotted line from its room's first area
+                a = centres[area.room.id]
+                label = "open-plan area of the same room"
+                ax.plot([a[0], centre[0]], [a[1], centre[1]], ls=":", lw=1.6, color="tab:purple",
+                        label=None if label in drawn else label)
+                drawn.add(label)
+            ax.annotate(area.name, centre[:2], fontsize=9, weight="bold", color="k", ha="center", va="center",
                         bbox=dict(boxstyle="round,pad=0.2", fc=c, alpha=0.8, lw=0))
-    drawn = set()
     for e in result.live_edges():
         if e.a not in centres or e.b not in centres:
             continue

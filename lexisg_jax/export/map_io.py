@@ -3,13 +3,14 @@
 Format: a folder with
 
 * ``scene_graph.json``: the structure (format version, mapper config, every room
-  record's scalar fields and status / reason, every edge record's scalars, object
+  record's scalar fields and status / reason (``areas``: how many open-plan areas the
+  room was split in, 1 when whole), every edge record's scalars, object
   labels and track ids, timings, the optimiser log, and ``up``: the map's estimated
   gravity-up, world frame, with each room's in its ``rooms`` entry, room frame, and its
   source, see :mod:`lexisg_jax.rooms.gravity`);
 * ``scene_graph.npz``: every array, stored with its dtype (lossless): the room
   graph (``graph/...``), per room ``rooms/<id>/<field>`` (frame ids, local poses,
-  points, colours, features, boundary depths, objects), per edge
+  points, colours, features, open-plan area labels, boundary depths, objects), per edge
   ``edges/<k>/<field>`` and the per-frame log ``log/<field>``.
 
 Batch images are not saved unless ``include_images=True`` (they are large and only
@@ -81,6 +82,8 @@ def save_map(result: MapResult, directory: str | PathLike, include_images: bool 
             arrays[base + name] = onp.asarray(getattr(r, name))
         if r.features is not None:
             arrays[base + "features"] = onp.asarray(r.features)
+        if r.areas is not None:
+            arrays[base + "areas"] = onp.asarray(r.areas)
         if include_images and r.images is not None:
             arrays[base + "images"] = onp.asarray(r.images)
         for fid, depth in r.boundary_depth.items():
@@ -92,6 +95,7 @@ def save_map(result: MapResult, directory: str | PathLike, include_images: bool 
             "node": r.node, "merged_from": list(r.merged_from), "merged_into": r.merged_into,
             "closed": r.closed, "boundary_frames": [int(f) for f in r.boundary_depth],
             "has_features": r.features is not None,
+            "areas": 1 if r.areas is None else int(onp.max(r.areas)) + 1,
             "has_images": bool(include_images and r.images is not None),
             "object_labels": list(r.objects.labels),
             "object_track_ids": [list(t) for t in r.objects.track_ids],
@@ -174,6 +178,7 @@ def load_map(directory: str | PathLike) -> MapResult:
             local_poses=get(base + "local_poses"), points=get(base + "points"), colors=get(base + "colors"),
             objects=objects,
             features=get(base + "features") if m["has_features"] else None,
+            areas=get(base + "areas") if m.get("areas", 1) > 1 else None,
             images=get(base + "images") if m["has_images"] else None,
             boundary_depth={int(f): get(f"{base}boundary_depth/{f}") for f in m["boundary_frames"]},
             merged_from=tuple(m["merged_from"]), merged_into=int(m["merged_into"]), closed=bool(m["closed"]),

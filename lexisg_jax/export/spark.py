@@ -2,10 +2,17 @@
 
 Layout of the :class:`spark_dsg.DynamicSceneGraph`:
 
-* ``ROOMS`` layer: one node per live room, symbol ``R<id>`` (the room record id);
-  ``position`` = the room frame's origin in the world, ``name`` = ``room_<id>``,
-  metadata ``{"room_id", "scale", "pose_wxyz_xyz_logs", "frames", "merged_from"}``;
-  the bounding box is the room cloud's axis-aligned box in the world.
+* ``ROOMS`` layer: one node per room of the output
+  (:func:`lexisg_jax.rooms.open_plan.map_areas`): a live room, symbol ``R<id>`` (the
+  room record id), ``position`` = the room frame's origin in the world, ``name`` =
+  ``room_<id>``, metadata ``{"room_id", "scale", "pose_wxyz_xyz_logs", "frames",
+  "merged_from", "area", "areas"}``; the bounding box is the room cloud's axis-aligned
+  box in the world. A room the open-plan split divided is one node per area: area 0 is
+  ``R<id>`` and area ``a >= 1`` is ``A<n>`` (running index), ``name`` =
+  ``room_<id><letter>`` (``room_3a``, ``room_3b``), each with its own points' box and
+  objects, the room's pose, ``"area"`` its index and ``"areas"`` the room's count
+  (1 for an unsplit room); an edge with ``kind`` ``open_plan_area`` joins area 0 to
+  each further area.
 * ``OBJECTS`` layer: one node per object, symbol ``O<n>`` (running index), ``name``
   = label, ``position`` = centroid (world), ``world_R_object`` = the principal axes
   in the world, ``semantic_feature`` = the mean feature ``(D, 1)``, the bounding box
@@ -32,6 +39,7 @@ import numpy as onp
 from ..errors import LexisgError
 from ..mapper.state import MapResult
 from ..rooms.gravity import quat_wxyz_to_matrix
+from ..rooms.open_plan import map_areas
 
 __all__ = ["save_spark_dsg", "to_spark_dsg"]
 
@@ -69,23 +77,32 @@ def to_spark_dsg(result: MapResult) -> Tuple[Any, Dict[str, int]]:
     graph = dsg.DynamicSceneGraph()
     counts = {"rooms": 0, "objects": 0, "room_edges": 0, "object_edges": 0}
     symbols: Dict[int, int] = {}
-    n_obj = 0
-    for room in result.live_rooms():
+    n_obj = n_area = 0
+    for area in map_areas(result):
+        room = area.room
         params = result.room_pose(room)
         attrs = dsg.RoomNodeAttributes()
         attrs.position = onp.asarray(params[4:7], onp.float64)
-        attrs.name = f"room_{room.id}"
-        attrs.bounding_box = _bbox(dsg, result.room_points_world(room))
+        attrs.name = f"room_{area.name[1:]}"
+        attrs.bounding_box = _bbox(dsg, result.room_points_world(room)[area.rows])
         attrs.metadata.add({
             "room_id": int(room.id), "scale": float(onp.exp(params[7])),
             "pose_wxyz_xyz_logs": [float(v) for v in params],
             "frames": [int(f) for f in room.frame_ids], "merged_from": [int(v) for v in room.merged_from],
+            "area": int(area.area), "areas": int(area.areas),
         })
-        sym = dsg.NodeSymbol("R", room.id).value
+        sym = dsg.NodeSymbol("R", room.id).value if area.area == 0 else dsg.NodeSymbol("A", n_area).value
         graph.add_node(dsg.DsgLayers.ROOMS, sym, attrs)
-        symbols[room.id] = sym
+        if area.area == 0:
+            symbols[room.id] = sym
+        else:
+            n_area += 1
+            edge = dsg.EdgeAttributes()
+            edge.metadata.add({"kind": "open_plan_area", "inliers": 0})
+            graph.insert_edge(symbols[room.id], sym, edge)
+            counts["room_edges"] += 1
         counts["rooms"] += 1
-        for k in range(room.objects.count):
+        for k in area.objects.tolist():
             pts = result.object_points_world(room, k)
             pose = result.object_pose_world(room, k)
             rot = quat_wxyz_to_matrix(onp.asarray(pose)[:4])
@@ -95,7 +112,7 @@ def to_spark_dsg(result: MapResult) -> Tuple[Any, Dict[str, int]]:
             o.world_R_object = _quat(dsg, rot)
             o.semantic_feature = onp.asarray(room.objects.features[k], onp.float64).reshape(-1, 1)
             o.bounding_box = _bbox(dsg, pts)
-            o.metadata.add({"room_id": int(room.id), "label": room.objects.labels[k],
+            o.metadata.add({"room_id": int(room.id), "area": int(area.area), "label": room.objects.labels[k],
                             "track_ids": [int(t) for t in room.objects.track_ids[k]]})
             osym = dsg.NodeSymbol("O", n_obj).value
             n_obj += 1

@@ -3,7 +3,8 @@
 :func:`map_scene_graph` builds the scene graph of a :class:`~lexisg_jax.mapper.state.MapResult`:
 the room pose graph as is (live rooms are its Sim(3) nodes, transition and
 loop-closure edges its edges), each live room's frame range and cloud (room frame)
-and its objects (room frame), in capacity buckets. :func:`map_keyframes` lists the
+and its objects (room frame), in capacity buckets; each further area of a room the
+open-plan split divided is a node of its own (:mod:`lexisg_jax.scene_graph.areas`). :func:`map_keyframes` lists the
 keyframes as ``(node, camera-to-room pose)`` rows, so :func:`keyframe_positions` gives
 their world positions from any room poses: a mapped scene's ATE is then a jittable,
 differentiable function of the room graph (and, through
@@ -32,6 +33,7 @@ from ..scene_graph import (
     set_room_failure,
     set_room_points,
 )
+from ..scene_graph.areas import split_room_areas
 from ..sim3 import Sim3
 
 if TYPE_CHECKING:
@@ -121,6 +123,8 @@ def map_scene_graph(result: "MapResult") -> Tuple[SceneGraph, LabelTable]:
             sg = set_room_points(sg, r.node, rows, onp.int32(r.points.shape[0]))
         if r.objects.count:
             sg, _ = add_room_objects(sg, r.node, r.objects, labels)
+    sg, _ = split_room_areas(sg, [(r.node, r.areas) for r in rooms if r.areas is not None],
+                             onp.eye(7) / float(result.config.gap_sigma))
     return _add_failed_rooms(sg, result), labels
 
 

@@ -78,7 +78,8 @@ class RoomRecord:
     merged_from: Tuple[int, ...] = ()
     merged_into: int = -1
     areas: Optional[onp.ndarray] = None
-    """``(P,)`` area of each point when the open-plan split divided the room, else None."""
+    """``(P,)`` area of each point when the open-plan split divided the room, else None;
+    ``points`` and ``colors`` are then ordered by area (``0, 1, ...``)."""
     closed: bool = True
     """Ended by a trigger (False for the room still open at the end of the stream)."""
 
@@ -245,6 +246,7 @@ class MapResult:
         """``((scene graph, labels), world views)``, rebuilt when a live room, its cloud or
         objects (compared by identity) or the graph change."""
         from ..scene_graph import object_points_world, room_points_world
+        from ..scene_graph.areas import area_roots
         from .map_state import map_scene_graph
 
         live = self.live_rooms()
@@ -258,7 +260,8 @@ class MapResult:
             sg, labels = map_scene_graph(self)
             pts, owner = room_points_world(sg)
             opts, oowner = object_points_world(sg)
-            mask, parent = onp.asarray(sg.objects.mask), onp.asarray(sg.objects.room)
+            owner, parent = area_roots(sg, owner), area_roots(sg, sg.objects.room)  # areas: their room's
+            mask = onp.asarray(sg.objects.mask)
             index = {}
             for r in live:
                 for k, i in enumerate(onp.flatnonzero(mask & (parent == r.node)).tolist()):

@@ -75,7 +75,7 @@ from ..rooms.loop_closure import (
 )
 from ..rooms.loop_merge import NEW_ROOM, MergeResult, merge_loop_closure
 from ..rooms.hysteresis import HysteresisState, hysteresis_params, hysteresis_step, initial_hysteresis_state
-from ..rooms.open_plan import split_open_plan
+from ..rooms.open_plan import order_by_area
 from ..optim import OptimizerConfig, optimize
 from ..protocols import (
     CueEncoder,
@@ -502,8 +502,8 @@ class StreamingMapper:
         keep = set(range(min(nb, f))) | set(range(max(f - nb, 0), f))
         record.boundary_depth = {int(record.frame_ids[k]): depth[k].astype(onp.float32) for k in sorted(keep)}
         if cfg.open_plan_split and cfg.mode == "rooms":  # an open-plan batch spans two areas
-            split = split_open_plan(record.points, record.local_poses)
-            record.areas = split.labels if split.areas > 1 else None
+            record.points, record.colors, record.areas = order_by_area(record.points, record.colors,
+                                                                       record.local_poses)
 
     def _finalise_room(self, record: RoomRecord) -> None:
         self.rooms.append(record)

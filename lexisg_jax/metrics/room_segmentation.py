@@ -48,6 +48,8 @@ __all__ = [
     "hydra_room_metrics",
     "hovsg_share",
     "hovsg_room_metrics",
+    "hovsg_gt_rooms",
+    "hovsg_predicted_room",
 ]
 
 
@@ -277,3 +279,31 @@ def hovsg_room_metrics(
         gt_ids=tuple(g.room_id for g in gt_rooms),
         pred_ids=tuple(p.room_id for p in pred_rooms),
     )
+
+
+def hovsg_gt_rooms(gt_points: onp.ndarray, rooms: RoomBoxes, up_axis: int = 2) -> list[GtRoomBev]:
+    """HOV-SG's ground-truth rooms from a ground-truth cloud and room boxes: each room's
+    points (by :meth:`RoomBoxes.assign`), its floor and ceiling the lowest and highest of
+    them (``mean_height`` halfway), and its bird's-eye view at the floor. Rooms with no
+    point are left out."""
+    if up_axis not in (0, 1, 2):
+        raise LexisgError(f"up_axis: must be 0, 1 or 2, got {up_axis}")
+    pts = check_points(gt_points, "gt_points")
+    labels = rooms.assign(pts)
+    out = []
+    for k, rid in enumerate(rooms.unique_rooms):
+        p = pts[labels == k].copy()
+        if p.shape[0] == 0:
+            continue
+        lo, hi = float(p[:, up_axis].min()), float(p[:, up_axis].max())
+        p[:, up_axis] = lo
+        out.append(GtRoomBev(rid, p, lo, hi, 0.5 * (lo + hi)))
+    return out
+
+
+def hovsg_predicted_room(room_id: Hashable, points: onp.ndarray, up_axis: int = 2) -> PredictedRoom:
+    """A predicted room for HOV-SG from its cloud (ground-truth frame): floor level and
+    height from the 1st and 99th percentiles of the up coordinate."""
+    p = check_points(points, f"points[{room_id!r}]")
+    lo, hi = onp.percentile(p[:, up_axis], [1.0, 99.0]) if p.shape[0] else (0.0, 0.0)
+    return PredictedRoom(room_id, p, float(lo), float(hi - lo))

@@ -25,20 +25,30 @@ geometry of one reconstructed room, after reconstruction, with no ground truth:
 
 Everything is host-side numpy and scipy: room clouds have data-dependent sizes. The
 result names why a room was or was not split (``reason``).
+
+In the map's output each area is a room: :func:`order_by_area` orders a split room's
+cloud by area (the mapper stores it so, with ``RoomRecord.areas``); the scene graph
+gives every further area a node of its own on its room's pose
+(:mod:`lexisg_jax.scene_graph.areas`); :func:`map_areas` lists the rooms of the output
+(an unsplit room, or one area of a split room) for scores, exports and pictures.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Optional, Tuple
+from typing import TYPE_CHECKING, Any, List, Optional, Tuple
 
 import numpy as onp
 from scipy import ndimage
 
 from ..errors import field_error
+from ..scene_graph.areas import nearest_area
 from .gravity import estimate_room_up
 
-__all__ = ["OpenPlanConfig", "OpenPlanSplit", "split_open_plan"]
+if TYPE_CHECKING:
+    from ..mapper.state import MapResult
+
+__all__ = ["MapArea", "OpenPlanConfig", "OpenPlanSplit", "map_areas", "order_by_area", "split_open_plan"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -190,3 +200,61 @@ def split_open_plan(points: onp.ndarray, camera_poses: onp.ndarray,
     labels[finite] = (pts[finite] @ axis > offset3).astype(onp.int32)
     return OpenPlanSplit(labels, 2, extent, width, f"extent {extent:.2f} H > {config.max_extent} H", up,
                          (axis, offset3))
+
+
+def order_by_area(points: onp.ndarray, colors: onp.ndarray, camera_poses: onp.ndarray,
+                  config: OpenPlanConfig = OpenPlanConfig()
+                  ) -> Tuple[onp.ndarray, onp.ndarray, Optional[onp.ndarray]]:
+    """:func:`split_open_plan` on a room's cloud ``(P, 3)`` and colours ``(P, 3)``; returns
+    ``(points, colors, areas)`` ordered by area (stable), ``areas`` ``(P,)`` int32, or the
+    inputs and None when the room is left whole."""
+    split = split_open_plan(points, camera_poses, config)
+    if split.areas < 2:
+        return points, colors, None
+    order = onp.argsort(split.labels, kind="stable")
+    return onp.asarray(points)[order], onp.asarray(colors)[order], split.labels[order]
+
+
+@dataclasses.dataclass(frozen=True)
+class MapArea:
+    """One room of a map's output: a live room, or one area of a room the split divided."""
+
+    room: Any
+    """The :class:`~lexisg_jax.mapper.state.RoomRecord` it belongs to."""
+    area: int
+    """0 for an unsplit room; else the area index (``RoomRecord.areas``)."""
+    areas: int
+    """How many areas its room has (1: unsplit)."""
+    node: int
+    """Its node in ``MapResult.scene_graph``."""
+    rows: slice
+    """Its rows of ``room.points`` / ``room.colors`` (and of ``MapResult.room_points_world(room)``)."""
+    objects: onp.ndarray
+    """Indices of its objects in ``room.objects``."""
+
+    @property
+    def name(self) -> str:
+        """``R<id>`` for an unsplit room, ``R<id>a``, ``R<id>b``, ... for its areas."""
+        return f"R{self.room.id}" + ("" if self.areas < 2 else chr(ord("a") + self.area))
+
+
+def map_areas(result: "MapResult") -> List[MapArea]:
+    """The rooms of the map's output, in live-room order (a split room's areas in order)."""
+    sg = result.scene_graph
+    area_of = onp.asarray(sg.room_attrs.area_of)
+    live = onp.asarray(sg.rooms.node_mask)
+    out: List[MapArea] = []
+    for room in result.live_rooms():
+        n = room.points.shape[0]
+        m = room.objects.count
+        if room.areas is None:
+            out.append(MapArea(room, 0, 1, room.node, slice(0, n), onp.arange(m)))
+            continue
+        lab = onp.asarray(room.areas)
+        nodes = [room.node] + onp.flatnonzero(live & (area_of == room.node)).tolist()
+        starts = onp.searchsorted(lab, onp.arange(len(nodes) + 1))
+        where = nearest_area(room.points, lab, onp.asarray(room.objects.poses)[:m, 4:7])
+        for a, node in enumerate(nodes):
+            out.append(MapArea(room, a, len(nodes), int(node), slice(int(starts[a]), int(starts[a + 1])),
+                               onp.flatnonzero(where == a)))
+    return out

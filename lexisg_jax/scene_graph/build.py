@@ -111,6 +111,7 @@ def pad_scene_graph(
         failure_reason=_cat(ra.failure_reason, dn, FailureReason.NONE),
         point_offset=_cat(ra.point_offset, dn, 0),
         point_count=_cat(ra.point_count, dn, 0),
+        area_of=_cat(ra.area_of, dn, -1),
     )
     ob = sg.objects
     pose_pad = onp.zeros((dm, 8), dtype=ob.pose.wxyz_xyz_logs.dtype)

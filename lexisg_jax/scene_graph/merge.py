@@ -65,13 +65,14 @@ def merge_rooms(
     sg = remove_rooms(sg, [ia, ib])
     new = int(new)
     attrs = {name: onp.array(getattr(sg.room_attrs, name)) for name in (
-        "frame_start", "frame_end", "failed", "failure_reason", "point_offset", "point_count")}
+        "frame_start", "frame_end", "failed", "failure_reason", "point_offset", "point_count", "area_of")}
     attrs["frame_start"][new] = min(fs) if fs else -1
     attrs["frame_end"][new] = max(fe) if fe else -1
     attrs["failed"][new] = False
     attrs["failure_reason"][new] = FailureReason.NONE
     attrs["point_offset"][new] = 0
     attrs["point_count"][new] = 0
+    attrs["area_of"][new] = -1
     sg = jdc.replace(
         sg,
         rooms=rooms,

@@ -86,6 +86,9 @@ class RoomAttributes:
     """``(N,)`` int32, first row of the room's cloud in ``SceneGraph.room_points``."""
     point_count: jax.Array
     """``(N,)`` int32, rows of the room's cloud (0: none)."""
+    area_of: jax.Array
+    """``(N,)`` int32, -1 for a room; else the slot of the room this node is an open-plan
+    area of (:mod:`lexisg_jax.scene_graph.areas`: it shares that room's frame and pose)."""
 
 
 @jdc.pytree_dataclass
@@ -151,6 +154,7 @@ def _empty_room_attrs(n: int) -> RoomAttributes:
         failure_reason=_host(onp.zeros((n,), onp.int32)),
         point_offset=_host(onp.zeros((n,), onp.int32)),
         point_count=_host(onp.zeros((n,), onp.int32)),
+        area_of=_host(onp.full((n,), -1, onp.int32)),
     )
 
 

@@ -46,6 +46,7 @@ def try_add_room(
         failure_reason=ra.failure_reason.at[slot].set(FailureReason.NONE, mode="drop"),
         point_offset=ra.point_offset.at[slot].set(0, mode="drop"),
         point_count=ra.point_count.at[slot].set(0, mode="drop"),
+        area_of=ra.area_of.at[slot].set(-1, mode="drop"),
     )
     new = jdc.replace(sg, rooms=rooms, room_attrs=attrs)
     if points is not None:
@@ -137,6 +138,7 @@ def _remove_rooms(sg: SceneGraph, idx: jax.Array) -> SceneGraph:
         point_offset=jnp.where(removed, 0, ra.point_offset),
         failed=jnp.where(removed, False, ra.failed),
         failure_reason=jnp.where(removed, FailureReason.NONE, ra.failure_reason),
+        area_of=jnp.where(removed | removed[jnp.clip(ra.area_of, 0, n - 1)], -1, ra.area_of),
     )
     owner = sg.room_point_owner
     stale = (owner >= 0) & removed[jnp.clip(owner, 0, n - 1)]

@@ -31,7 +31,7 @@ def validate_scene_graph(sg: "SceneGraph") -> "SceneGraph":
     n = rg.node_capacity(sg.rooms)
     live_rooms = onp.asarray(sg.rooms.node_mask)
     ra = sg.room_attrs
-    for name in ("frame_start", "frame_end", "failure_reason", "point_offset", "point_count"):
+    for name in ("frame_start", "frame_end", "failure_reason", "point_offset", "point_count", "area_of"):
         arr = check_shape(getattr(ra, name), (n,), f"room_attrs.{name}")
         if not onp.issubdtype(arr.dtype, onp.integer):
             raise field_error(f"room_attrs.{name}", None, f"wrong dtype {arr.dtype}")
@@ -47,6 +47,13 @@ def validate_scene_graph(sg: "SceneGraph") -> "SceneGraph":
     if bad.any():
         k = int(onp.argmax(bad))
         raise field_error("room_attrs.failure_reason", k, "unknown code or inconsistent with failed")
+    area_of = onp.asarray(ra.area_of)
+    parent_ok = (area_of >= 0) & (area_of < n) & (area_of != onp.arange(n))
+    parent_ok &= live_rooms[onp.clip(area_of, 0, n - 1)] & (onp.asarray(ra.area_of)[onp.clip(area_of, 0, n - 1)] < 0)
+    bad = live_rooms & (area_of != -1) & ~parent_ok
+    if bad.any():
+        k = int(onp.argmax(bad))
+        raise field_error("room_attrs.area_of", k, f"{area_of[k]} is not -1 or another live room (not an area)")
 
     def check_buffer(prefix, slots, buf, owner, used, offsets, counts, live):
         """``prefix``: the buffer field; ``slots``: the field holding offsets/counts."""
