@@ -17,7 +17,13 @@ import trimesh
 from lexisg_jax.errors import LexisgError
 from lexisg_jax.export import export_all, load_map, openlex3d_triplet, save_map
 from lexisg_jax.io.trajectory import read_tum
+from lexisg_jax.mapper.evaluation import score_map
+from lexisg_jax.metrics.geometry import RoomBoxes
 from lexisg_jax.metrics.openlex3d import load_triplet
+from lexisg_jax.rooms.gravity import quat_wxyz_to_matrix
+from lexisg_jax.rooms.open_plan import map_areas
+from lexisg_jax.scene_graph import validate_scene_graph
+from lexisg_jax.viz import plot_top_down
 
 from test_mapper_fakes import FailingReconstructor, FakeReconstructor, FakeWorld, run_fake
 
@@ -136,3 +142,79 @@ def test_ply_tum_and_openlex3d_round_trip(result, tmp_path):
     assert back.embeddings.shape[0] == sum(r.objects.count for r in live)
     meta = json.loads((tmp_path / "scene_graph" / "scene_graph.json").read_text())
     assert [r["status"] for r in meta["rooms"]].count("failed") == len(result.failed_rooms())
+
+
+@pytest.fixture(scope="module")
+def split(result):
+    """The map with its largest live room divided in two open-plan areas (the halves of its
+    world x), as the mapper stores a split room: cloud ordered by area, ``areas`` set."""
+    room = max(result.live_rooms(), key=lambda r: r.points.shape[0])
+    x = result.room_points_world(room)[:, 0]
+    lab = (x > onp.median(x)).astype(onp.int32)
+    order = onp.argsort(lab, kind="stable")
+    new = dataclasses.replace(room, points=room.points[order], colors=room.colors[order], areas=lab[order])
+    rooms = list(result.rooms)
+    rooms[room.id] = new
+    return dataclasses.replace(result, rooms=rooms), room, order
+
+
+def test_open_plan_areas_are_rooms_of_the_scene_graph_exports_and_picture(result, split, tmp_path):
+    res, room, order = split
+    new = res.rooms[room.id]
+    sg = validate_scene_graph(res.scene_graph)
+    live = onp.asarray(sg.rooms.node_mask)
+    assert live.sum() == onp.asarray(result.scene_graph.rooms.node_mask).sum() + 1
+    area_node = int(onp.flatnonzero(live & (onp.asarray(sg.room_attrs.area_of) == room.node))[0])
+    assert int(sg.room_attrs.point_count[area_node]) == int(new.areas.sum())
+    areas = map_areas(res)
+    names = [a.name for a in areas]
+    assert f"R{room.id}a" in names and f"R{room.id}b" in names and len(areas) == len(res.live_rooms()) + 1
+    assert sum(a.objects.size for a in areas) == sum(r.objects.count for r in res.live_rooms())
+    # The room as a whole is unchanged: its cloud (reordered), objects, keyframes.
+    onp.testing.assert_allclose(res.room_points_world(new), result.room_points_world(room)[order], atol=1e-12)
+    for k in range(room.objects.count):
+        onp.testing.assert_allclose(res.object_points_world(new, k), result.object_points_world(room, k), atol=1e-12)
+    onp.testing.assert_allclose(res.keyframes()[2], result.keyframes()[2], atol=1e-12)
+    # The saved map keeps the areas.
+    back = load_map(save_map(res, tmp_path / "sg"))
+    assert onp.array_equal(back.rooms[room.id].areas, new.areas)
+    assert [a.name for a in map_areas(back)] == names
+    # Spark-DSG: one room node per area, joined by an open-plan-area edge.
+    spark_dsg = pytest.importorskip("spark_dsg")
+    from lexisg_jax.export.spark import save_spark_dsg
+
+    counts = save_spark_dsg(res, tmp_path / "dsg.json")
+    g = spark_dsg.DynamicSceneGraph.load(str(tmp_path / "dsg.json"))
+    rooms = g.get_layer(spark_dsg.DsgLayers.ROOMS)
+    assert rooms.num_nodes() == len(areas) == counts["rooms"]
+    meta = {n.attributes.name: n.attributes.metadata.get() for n in rooms.nodes}
+    assert meta[f"room_{room.id}b"]["area"] == 1 and meta[f"room_{room.id}a"]["areas"] == 2
+    kinds = [e.info.metadata.get().get("kind") for e in rooms.edges]
+    assert kinds.count("open_plan_area") == 1
+    assert plot_top_down(res, tmp_path / "top.png").stat().st_size > 0
+
+
+def test_score_map_scores_each_open_plan_area_as_a_room(result, split):
+    res, room, _ = split
+    ids, stamps, poses = result.keyframes()
+    c2w = onp.tile(onp.eye(4), (len(ids), 1, 1))
+    c2w[:, :3, :3] = quat_wxyz_to_matrix(poses[:, :4])
+    c2w[:, :3, 3] = poses[:, 4:7]
+    gt_points = result.merged_points_world()[0]
+    # Ground truth (the map's own frame): the chosen room is two rooms, its x halves.
+    boxes, mins, maxs = [], [], []
+    p = result.room_points_world(room)
+    mid = float(onp.median(p[:, 0]))
+    for rid, (lo, hi) in ((-1, (p.min(0), onp.r_[mid, p.max(0)[1:]])), (-2, (onp.r_[mid, p.min(0)[1:]], p.max(0)))):
+        boxes.append(rid), mins.append(lo - 1e-6), maxs.append(hi + 1e-6)
+    for r in result.live_rooms():
+        q = result.room_points_world(r)
+        if r.id != room.id and q.shape[0]:
+            boxes.append(r.id), mins.append(q.min(0)), maxs.append(q.max(0))
+    gt = RoomBoxes.axis_aligned(boxes, onp.asarray(mins), onp.asarray(maxs))
+    off = score_map(result, stamps, c2w, gt_points, gt)
+    on = score_map(res, stamps, c2w, gt_points, gt)
+    assert on.rooms_output == off.rooms_output + 1 == len(result.live_rooms()) + 1
+    assert on.ate_rmse == pytest.approx(off.ate_rmse, abs=1e-9) and on.chamfer == pytest.approx(off.chamfer)
+    assert on.room_precision > off.room_precision + 0.05
+    assert on.hovsg_room_precision is not None and on.hovsg_room_precision > off.hovsg_room_precision

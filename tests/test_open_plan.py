@@ -10,7 +10,14 @@ import pytest
 
 from lexisg_jax import LexisgError
 from lexisg_jax.mapper.config import MapperConfig
-from lexisg_jax.rooms.open_plan import OpenPlanConfig, split_open_plan
+from lexisg_jax.graph import EdgeKind
+from lexisg_jax.rooms.open_plan import OpenPlanConfig, order_by_area, split_open_plan
+from lexisg_jax.scene_graph import (
+    add_object, add_room, empty_scene_graph, room_points_world, set_room_points,
+    validate_scene_graph,
+)
+from lexisg_jax.scene_graph.areas import area_roots, split_room_areas
+from lexisg_jax.sim3 import Sim3
 from test_mapper_fakes import FakeReconstructor, FakeWorld, run_fake
 
 HEIGHT = 2.6
@@ -108,6 +115,71 @@ def test_inputs_are_validated():
     assert split_open_plan(onp.zeros((10, 3)), onp.zeros((1, 8))).areas == 1  # too few points
 
 
+def test_order_by_area_keeps_the_cloud_and_orders_it():
+    pts, poses = room_cloud(*OPEN)
+    cols = onp.random.default_rng(1).uniform(size=pts.shape)
+    out, out_cols, areas = order_by_area(pts, cols, poses)
+    assert areas is not None and (onp.diff(areas) >= 0).all() and set(areas.tolist()) == {0, 1}
+    order = onp.lexsort(pts.T)
+    back = onp.lexsort(out.T)
+    assert onp.array_equal(out[back], pts[order]) and onp.array_equal(out_cols[back], cols[order])
+    whole, _ = room_cloud([(0.0, 0.0, 6.5, 5.5)])
+    same, _, none = order_by_area(whole, whole, poses)
+    assert none is None and same is whole
+
+
+def _scene_with_room(n=60, pose=(0.9, 0.1, 0.3, -0.3, 1.0, 2.0, 0.5, 0.2)):
+    sg = empty_scene_graph(feature_dim=2, room_capacity=2, edge_capacity=2)
+    q = onp.asarray(pose, onp.float64)
+    q[:4] /= onp.linalg.norm(q[:4])
+    sg, other = add_room(sg, Sim3(jnp.asarray(onp.r_[1.0, 0, 0, 0, 0, 0, 0, 0])), onp.int32(0), onp.int32(5))
+    sg, room = add_room(sg, Sim3(jnp.asarray(q)), onp.int32(5), onp.int32(20))
+    x = onp.linspace(0.0, 6.0, n)
+    pts = onp.c_[x, onp.sin(x), onp.cos(x)]
+    sg = set_room_points(sg, room, pts)
+    for centre in ((1.0, 0.0, 0.0), (5.0, 0.0, 0.0)):
+        sg, _ = add_object(sg, room, Sim3(jnp.asarray(onp.r_[1.0, 0, 0, 0, centre, 0.0])), onp.ones(2))
+    return sg, int(room), pts
+
+
+def test_split_room_areas_gives_each_area_a_node_on_its_room_pose():
+    sg, room, pts = _scene_with_room()
+    labels = (pts[:, 0] > 3.0).astype(onp.int32)
+    before_pts, before_owner = (onp.asarray(a) for a in room_points_world(sg))
+    out, (slots,) = split_room_areas(sg, [(room, labels)], onp.eye(7) * 10.0)
+    validate_scene_graph(out)
+    assert slots[0] == room and len(slots) == 2
+    area = slots[1]
+    ra = out.room_attrs
+    assert int(ra.area_of[area]) == room and int(ra.area_of[room]) == -1
+    assert onp.array_equal(onp.asarray(out.rooms.poses.wxyz_xyz_logs)[area],
+                           onp.asarray(out.rooms.poses.wxyz_xyz_logs)[room])
+    assert (int(ra.frame_start[area]), int(ra.frame_end[area])) == (5, 20)
+    assert (int(ra.point_count[room]), int(ra.point_count[area])) == (int((labels == 0).sum()), int(labels.sum()))
+    wp, owner = (onp.asarray(a) for a in room_points_world(out))
+    assert onp.array_equal(wp, before_pts)  # no point moved or was copied
+    assert onp.array_equal(owner == area, (before_owner == room) & (onp.r_[labels, onp.zeros(wp.shape[0] - labels.size)] == 1))
+    assert onp.array_equal(area_roots(out, owner), before_owner)
+    parents = onp.asarray(out.objects.room)[onp.asarray(out.objects.mask)]
+    assert parents.tolist() == [room, area]  # each object goes to the area around it
+    e = onp.flatnonzero(onp.asarray(out.rooms.edges.valid))[-1]
+    ed = out.rooms.edges
+    assert (int(ed.i[e]), int(ed.j[e]), int(ed.kind[e])) == (room, area, EdgeKind.TRANSITION)
+    assert onp.allclose(onp.asarray(ed.measured.wxyz_xyz_logs)[e], [1, 0, 0, 0, 0, 0, 0, 0])
+
+
+def test_split_room_areas_checks_its_labels():
+    sg, room, pts = _scene_with_room()
+    with pytest.raises(LexisgError, match=r"^splits\[0\].labels"):
+        split_room_areas(sg, [(room, (pts[:, 0] < 3.0).astype(onp.int32))], onp.eye(7))  # 1 then 0
+    with pytest.raises(LexisgError, match=r"^splits\[0\].labels"):
+        split_room_areas(sg, [(room, onp.zeros(3, onp.int32))], onp.eye(7))
+    with pytest.raises(LexisgError, match=r"^splits\[0\]"):
+        split_room_areas(sg, [(7, onp.zeros(pts.shape[0], onp.int32))], onp.eye(7))
+    same, (slots,) = split_room_areas(sg, [(room, onp.zeros(pts.shape[0], onp.int32))], onp.eye(7))
+    assert slots == [room] and same is sg
+
+
 class OpenPlanReconstructor(FakeReconstructor):
     """The fake's reconstruction, with the cloud of an open-plan pair for the room
     that holds frame ``open_frame`` (other rooms keep the fake's single wall)."""
@@ -137,3 +209,7 @@ def test_mapper_marks_the_areas_of_an_open_plan_room():
     assert len(split) == 1 and 60 in split[0].frame_ids.tolist()
     assert split[0].areas.shape == (split[0].points.shape[0],) and set(onp.unique(split[0].areas)) == {0, 1}
     assert all(r.areas is None for r in live if r is not split[0])
+    assert (onp.diff(split[0].areas) >= 0).all()  # the cloud is ordered by area
+    sg = res.scene_graph
+    area_nodes = onp.flatnonzero(onp.asarray(sg.room_attrs.area_of) == split[0].node)
+    assert area_nodes.size == 1 and int(sg.room_attrs.point_count[area_nodes[0]]) == int(split[0].areas.sum())
