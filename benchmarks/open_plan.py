@@ -7,12 +7,14 @@ seeds: ``open`` (``open_plan_prob=1``: the living room is joined to its neighbou
 a wide frameless opening, no doorway cue) and ``ordinary`` (``open_plan_prob=0``).
 
 Each world is mapped once by LEXI-SG with the split on (``MapperConfig.open_plan_split``,
-objects off). The split does not change anything else the mapper does, so "off"
-scores the same map with every room whole and "on" scores each area of a split room
-as a predicted room of its own. Room precision and recall in both variants
-(:func:`benchmarks.paper_tables.room_metrics`: Hydra's size-weighted voxel overlap at
-10 cm, HOV-SG's bird's-eye shares at 5 cm), mean, spread (standard deviation) and
-worst over the worlds.
+objects off) and scored through the product's own path,
+:func:`lexisg_jax.mapper.evaluation.score_map` (ATE alignment, then Hydra's size-weighted
+voxel room precision / recall at 10 cm and HOV-SG's bird's-eye ones at 5 cm, over the
+rooms of the output: each open-plan area of a split room is a room,
+:func:`lexisg_jax.rooms.open_plan.map_areas`). The split runs after reconstruction and
+the mapper reads its labels nowhere else, so "off" is the same map with every
+``RoomRecord.areas`` cleared (each room whole), scored the same way. Mean, spread
+(standard deviation) and worst over the worlds.
 
 Usage::
 
@@ -44,6 +46,7 @@ for p in (ROOT, ROOT / "benchmarks"):
 import paper_tables as pt  # noqa: E402
 
 from lexisg_jax.mapper.config import MapperConfig  # noqa: E402
+from lexisg_jax.mapper.evaluation import score_map  # noqa: E402
 from models.simulated import SimulatedNoise  # noqa: E402
 
 METRICS = ("hydra_p", "hydra_r", "hovsg_p", "hovsg_r")
@@ -51,26 +54,15 @@ LABELS = {"hydra_p": "precision (Hydra)", "hydra_r": "recall (Hydra)", "hovsg_p"
           "hovsg_r": "recall (HOV-SG)"}
 
 
-class _AreasAsRooms:
-    """A map result whose split rooms appear as one room per area (same pose)."""
+def _scores(result, scene: pt.Scene) -> Dict[str, float]:
+    m = score_map(result, scene.walk.timestamps, scene.walk.poses_c2w, scene.gt_points, scene.boxes)
+    return {"hydra_p": m.room_precision, "hydra_r": m.room_recall, "hovsg_p": m.hovsg_room_precision,
+            "hovsg_r": m.hovsg_room_recall, "rooms": m.rooms_output}
 
-    def __init__(self, result) -> None:
-        self._result = result
-        self._rooms = []
-        for r in result.live_rooms():
-            if r.areas is None:
-                self._rooms.append(r)
-                continue
-            for a in onp.unique(r.areas):
-                keep = r.areas == a
-                self._rooms.append(dataclasses.replace(r, id=1000 * (r.id + 1) + int(a), points=r.points[keep],
-                                                       colors=r.colors[keep], areas=None))
 
-    def live_rooms(self):
-        return self._rooms
-
-    def room_points_world(self, room):
-        return self._result.room_points_world(room)
+def _whole(result):
+    """The same map with every room whole (no open-plan areas)."""
+    return dataclasses.replace(result, rooms=[dataclasses.replace(r, areas=None) for r in result.rooms])
 
 
 def _build(seed: int, args: argparse.Namespace, open_plan: bool) -> pt.Scene:
@@ -96,6 +88,9 @@ def main(argv=None) -> int:
     p.add_argument("--scenes", type=int, default=10, help="worlds per kind (default 10)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--rooms", type=int, default=3, help="rooms per apartment besides corridors (default 3)")
+    p.add_argument("--verify-off", type=int, default=1,
+                   help="worlds per kind also mapped with the split off, to check that they score as the cleared "
+                        "map (default 1)")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "open_plan.md"))
     args = p.parse_args(argv)
     # The quick preset of paper_tables: 2 fps, 64x48, 128-texel textures.
@@ -105,6 +100,7 @@ def main(argv=None) -> int:
     load0 = open("/proc/loadavg").read().split()[:3]
     t_start = time.perf_counter()
     rows: Dict[str, List[Dict[str, object]]] = {"open": [], "ordinary": []}
+    verified: List[float] = []
     for kind in rows:
         for seed in range(args.seed, args.seed + args.scenes):
             sc = _build(seed, args, kind == "open")
@@ -115,12 +111,19 @@ def main(argv=None) -> int:
             if run.scores is None:
                 print(f"{kind} seed {seed}: failed ({run.error})", flush=True)
                 continue
-            off = pt.room_metrics(sc, run)
-            split_run = dataclasses.replace(run, result=_AreasAsRooms(run.result))
-            on = pt.room_metrics(sc, split_run)
+            on = _scores(run.result, sc)
+            off = _scores(_whole(run.result), sc)
+            if seed < args.seed + args.verify_off:  # a run with the split off scores as the cleared map
+                plain = pt.run_mapper(sc, "lexisg", dataclasses.replace(cfg, open_plan_split=False),
+                                      SimulatedNoise(seed=seed), objects=False)
+                gap = max(abs(float(v) - float(off[k])) for k, v in _scores(plain.result, sc).items())
+                verified.append(gap)
+                print(f"{kind} seed {seed}: split-off run vs cleared map, largest score difference {gap:.2e}",
+                      flush=True)
             n_split = sum(r.areas is not None for r in run.result.live_rooms())
             rows[kind].append({"seed": seed, "off": off, "on": on, "split": n_split,
-                               "rooms": len(run.result.live_rooms()), "gt": off["gt_rooms"]})
+                               "rooms": len(run.result.live_rooms()), "out": on["rooms"],
+                               "gt": len(sc.boxes.unique_rooms)})
             print(f"{kind} seed {seed}: {n_split} of {len(run.result.live_rooms())} rooms split; "
                   + " ".join(f"{m} {off[m]:.3f}->{on[m]:.3f}" for m in METRICS), flush=True)
             sc.seq._cache.clear()
@@ -135,13 +138,15 @@ def main(argv=None) -> int:
           f"end; {wall / 60:.1f} min in all.  ",
           f"Worlds: seeds {args.seed}..{args.seed + args.scenes - 1}, {args.rooms} rooms (+ corridor when 4 or more), "
           "one revisit, 2 fps, 64x48 pixels; `open`: every adjacent living/kitchen/dining pair joined open-plan; "
-          "`ordinary`: doors only. One LEXI-SG run per world (objects off); `off` scores it with every room "
-          "whole, `on` with each area of a split room as a room.", ""]
+          "`ordinary`: doors only. One LEXI-SG run per world (objects off), scored by `score_map`: `on` is the "
+          "map as the mapper returns it (each open-plan area a room of the output), `off` the same map with "
+          "every room whole.", ""]
     for kind, rs in rows.items():
         if not rs:
             continue
         md += [f"## {kind} worlds ({len(rs)})", "",
-               f"Rooms split: {sum(int(r['split']) for r in rs)} of {sum(int(r['rooms']) for r in rs)} "
+               f"Rooms split: {sum(int(r['split']) for r in rs)} of {sum(int(r['rooms']) for r in rs)}, "
+               f"{sum(int(r['out']) for r in rs)} rooms in the output with the split on "
                f"(ground-truth rooms: {sum(int(r['gt']) for r in rs)}).", "",
                "| metric | off: mean | std | worst | on: mean | std | worst | on - off: mean | worst |",
                "|---|---|---|---|---|---|---|---|---|"]
@@ -157,6 +162,9 @@ def main(argv=None) -> int:
             md.append(f"| {r['seed']} | {r['rooms']} | {r['split']} | " + " | ".join(
                 f"{float(r['off'][m]):.3f} -> {float(r['on'][m]):.3f}" for m in METRICS) + " |")
         md.append("")
+    if verified:
+        md += [f"Check: {len(verified)} worlds were also mapped with the split off; their scores differ from the "
+               f"cleared map's by at most {max(verified):.1e}.", ""]
     md += ["Worst is the lowest value over the worlds (the largest drop for on - off).", "",
            "Reading: Hydra's precision is size-weighted, so splitting a room can never lower it (each area's best "
            "ground-truth overlap is at least its part of the whole room's); recall can fall, because a ground-truth "

@@ -311,11 +311,12 @@ def log_rerun(result: MapResult, application_id: str = "lexisg", save_path: Opti
     except ImportError:
         return False
     rr.init(application_id, spawn=save_path is None)
-    rooms = result.live_rooms()
-    for room in rooms:
-        pts = result.room_points_world(room)
-        rr.log(f"world/rooms/R{room.id}", rr.Points3D(pts, colors=onp.clip(room.colors * 255, 0, 255).astype(onp.uint8)))
-        for k in range(room.objects.count):
+    for area in map_areas(result):  # a room, or one open-plan area of a split room (R3a, R3b)
+        room = area.room
+        pts = result.room_points_world(room)[area.rows]
+        rgb = onp.clip(room.colors[area.rows] * 255, 0, 255).astype(onp.uint8)
+        rr.log(f"world/rooms/{area.name}", rr.Points3D(pts, colors=rgb))
+        for k in area.objects.tolist():
             op = result.object_points_world(room, k)
             rr.log(f"world/objects/R{room.id}_{k}", rr.Points3D(op, labels=room.objects.labels[k]))
     _, _, poses = result.keyframes()
