@@ -1,7 +1,7 @@
 """Benchmark: objects per ground-truth object before and after fusion across rooms.
 
 SIMULATED inputs: seeded procedural apartments (``lexisg_jax.synthetic``) and the
-simulated front end (``models/simulated.py``: ground truth with model-like noise, no
+simulated front end (``models/simulated/``: ground truth with model-like noise, no
 learned model), mapped as the demo maps them (rooms, loop closure, the demo's
 walking-time room cut). Per world and noise setting the mapper runs once with
 fusion off; the "after" column is :func:`lexisg_jax.mapper.object_fusion.fuse_map_objects`

@@ -1,7 +1,7 @@
 """Benchmark: the open-plan split, on against off, on open-plan and ordinary apartments.
 
 SIMULATED inputs: seeded synthetic apartments (:mod:`lexisg_jax.synthetic`) rendered by
-ray casting, and the simulated front end (``models/simulated.py``: ground truth
+ray casting, and the simulated front end (``models/simulated/``: ground truth
 corrupted by model-like noise, no learned model). Two sets of worlds with the same
 seeds: ``open`` (``open_plan_prob=1``: the living room is joined to its neighbour by
 a wide frameless opening, no doorway cue) and ``ordinary`` (``open_plan_prob=0``).

@@ -86,7 +86,7 @@ from models.simulated import GROUND_TRUTH_USE, SimulatedNoise, make_simulated_fr
 
 SIMULATED_NOTE = (
     "**Simulated inputs**: synthetic apartments (`lexisg_jax.synthetic`) and the simulated front end "
-    "(`models/simulated.py`, no learned model). Not comparable to the paper's numbers."
+    "(`models/simulated/`, no learned model). Not comparable to the paper's numbers."
 )
 X = "X"  # the paper's mark for a failed run / room
 RUN_LABELS = {

@@ -1,6 +1,6 @@
 """Mapped scenes as pytrees: gradients and vmap.
 
-Three small apartments (SIMULATED front end, `models/simulated.py`: outputs derived from
+Three small apartments (SIMULATED front end, `models/simulated/`: outputs derived from
 ground truth with model-like noise, not learned models) are mapped by LEXI-SG. Each map's
 `scene_graph` is a `SceneGraph` pytree; its keyframes are `(room node, camera-to-room pose)`
 rows, so the ATE is a jittable function of the room graph. We differentiate one scene's ATE

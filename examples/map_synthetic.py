@@ -3,7 +3,7 @@
 #
 # What `lexisg demo` does, in brief, with the Python API: a procedural 3-room apartment, a
 # rendered walkthrough, LEXI-SG and the sliding-window baseline run with the SIMULATED front end
-# (`models/simulated.py`: outputs derived from ground truth with model-like noise, not learned
+# (`models/simulated/`: outputs derived from ground truth with model-like noise, not learned
 # models), their ATE, the exported map and its pictures.
 #
 #     python examples/map_synthetic.py [output folder]      # or run this notebook

@@ -188,7 +188,7 @@ KNOWN_ORPHANS: dict[str, str] = {}  # module -> why it is kept although the prod
 
 
 def _product_roots() -> set[str]:
-    """What the product runs: the ``lexisg`` command, the entry points in pyproject.toml, the
+    """What the product runs: the ``lexisg`` command (also as ``python -m lexisg_jax.cli``), the entry points in pyproject.toml, the
     mapper, the exporters, the public API re-exported by ``lexisg_jax`` (its ``_LAZY``
     table), and the modules the documented examples in ``examples/`` import."""
     import tomllib
@@ -198,7 +198,7 @@ def _product_roots() -> set[str]:
     for group in project.get("entry-points", {}).values():
         targets += list(group.values())
     roots = {t.split(":")[0] for t in targets}
-    roots |= {"lexisg_jax", "lexisg_jax.cli", "lexisg_jax.mapper", "lexisg_jax.export"}
+    roots |= {"lexisg_jax", "lexisg_jax.cli", "lexisg_jax.cli.__main__", "lexisg_jax.mapper", "lexisg_jax.export"}
     return roots
 
 

@@ -2,7 +2,7 @@
 
 One 3-room apartment (no corridor), walked with one revisit at 3 frames/s and rendered
 at 64 x 48 (about 210 frames); the hysteresis settings are scaled to that frame rate.
-The simulated front end (models/simulated.py) derives reconstructions from the ground
+The simulated front end (models/simulated/) derives reconstructions from the ground
 truth, so with its noise off the mapper must recover the trajectory exactly; cue
 features come from the pixels. The claims over many worlds run on five fixed worlds
 (marked slow) and on this fixture (cheap).

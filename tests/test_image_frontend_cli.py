@@ -14,6 +14,7 @@ import pytest
 pytest.importorskip("pycolmap", reason="the image front-end needs the 'image' extra (pycolmap)")
 
 import lexisg_jax.cli as cli  # noqa: E402
+from lexisg_jax import plugins  # noqa: E402
 from lexisg_jax.rooms.cues import (  # noqa: E402
     DEFAULT_INTERIOR_PROMPTS,
     DEFAULT_TEMPERATURE,
@@ -35,11 +36,10 @@ def _no_disk_cache(monkeypatch):
 @pytest.fixture()
 def image_entry(monkeypatch):
     """The ``image`` entry point, also where the installed metadata predates it."""
-    found = cli.front_end_entry_points()
+    found = plugins.front_end_entry_points()
     if "image" not in found:
         found = {**found, "image": EntryPoint("image", "models.image.frontend", "lexisg_jax.front_ends")}
-        monkeypatch.setattr(cli, "front_end_entry_points", lambda: found)
-        monkeypatch.setattr(cli, "load_front_end_entry", lambda name: found[name].load())
+        monkeypatch.setattr(plugins, "front_end_entry_points", lambda: found)
 
 
 def _room(colour, seed: int, n: int = 12) -> np.ndarray:

@@ -143,10 +143,10 @@ def test_mapanything_hydra_failure_is_one_line(upstream, ma_checkpoint):
 def test_cli_reconstructor_opts_reach_the_adapter_parsed(upstream, ma_checkpoint, monkeypatch):
     """``lexisg run --reconstructor mapanything --reconstructor-opt ...``: every value arrives
     as a string; the adapter turns them into overrides, booleans and integers."""
-    from lexisg_jax import cli
+    from lexisg_jax import cli, plugins
 
-    monkeypatch.setattr(cli, "front_end_entry_points", lambda: {"mapanything": None, "simulated": None})
-    monkeypatch.setattr(cli, "load_front_end_entry", lambda name: MapAnythingReconstructor)
+    monkeypatch.setattr(plugins, "front_end_entry_points", lambda: {"mapanything": None, "simulated": None})
+    monkeypatch.setattr(plugins, "load_front_end_entry", lambda name: MapAnythingReconstructor)
     pairs = [f"hydra_config={standins.MAP_ANYTHING_CONFIG}", f"checkpoint={ma_checkpoint}", "device=cpu",
              f"dinov2_repo={standins.DINOV2_CLONE}",
              "config_overrides=model.encoder.uses_torch_hub=true,machine=aws", "metric=false",

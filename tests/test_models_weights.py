@@ -141,10 +141,11 @@ def test_verify_pins_an_unrecorded_checksum_and_later_loads_check_it(tmp_path, m
 
 def test_lexisg_weights_verify_command(tmp_path, monkeypatch, capsys):
     from lexisg_jax import cli
+    from lexisg_jax.cli import weights as weights_command
     from models.weights import cli_command
 
     monkeypatch.setenv("LEXISG_WEIGHTS_PINS", str(tmp_path / "pins.json"))
-    monkeypatch.setattr(cli, "_command_entry", lambda name: cli_command)
+    monkeypatch.setattr(weights_command, "_command_entry", lambda name: cli_command)
     f = tmp_path / "groundingdino_swint_ogc.pth"
     f.write_bytes(b"gd")
     assert cli.main(["weights", "verify", str(f)]) == 0

@@ -1,0 +1,54 @@
+"""What every ``lexisg`` command shares: exit codes, front-end names, the user-error
+type, printing, and the start of JAX (float64, the persistent compilation cache)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Optional
+
+from ..errors import LexisgError
+
+EXIT_OK, EXIT_INTERNAL, EXIT_USER, EXIT_NO_MAP, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+
+#: Front-end name -> "module:factory" (imported only when asked for).
+SIMULATED = "simulated"
+#: The image-only front end (entry point of that name): the default of run and demo.
+IMAGE = "image"
+FRONT_ENDS = (IMAGE, SIMULATED)
+#: Frames per room batch with the image front end (COLMAP's cost grows with the batch).
+IMAGE_BATCH = 24
+
+
+class UserError(LexisgError):
+    """A mistake in how the command was called (exit code 2)."""
+
+
+def enable_compilation_cache() -> Optional[str]:
+    """Point JAX's persistent compilation cache at ``$LEXISG_JAX_CACHE``; returns the folder."""
+    import jax
+
+    where = os.environ.get("LEXISG_JAX_CACHE", str(Path.home() / ".cache" / "lexisg_jax" / "jax"))
+    if where.lower() in ("off", "none", "0", ""):
+        return None
+    try:
+        Path(where).mkdir(parents=True, exist_ok=True)
+        jax.config.update("jax_compilation_cache_dir", where)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    except (OSError, AttributeError):
+        return None
+    return where
+
+
+def _heavy_start() -> None:
+    """Load JAX (float64, the compilation cache): called by a command once its cheap
+    checks of the arguments and input files have passed."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    enable_compilation_cache()
+
+
+def _print(msg: str = "") -> None:
+    print(msg, flush=True)
