@@ -4,10 +4,10 @@
 the room pose graph as is (live rooms are its Sim(3) nodes, transition and
 loop-closure edges its edges), each live room's frame range and cloud (room frame)
 and its objects (room frame), in capacity buckets; each further area of a room the
-open-plan split divided is a node of its own (:mod:`lexisg_jax.scene_graph.areas`). :func:`map_keyframes` lists the
-keyframes as ``(node, camera-to-room pose)`` rows, so :func:`keyframe_positions` gives
-their world positions from any room poses: a mapped scene's ATE is then a jittable,
-differentiable function of the room graph (and, through
+open-plan split divided is a node of its own (:mod:`lexisg_jax.scene_graph.areas`).
+:func:`map_keyframes` lists the keyframes as ``(node, camera-to-room pose)`` rows, so
+:func:`keyframe_positions` gives their world positions from any room poses: a mapped
+scene's ATE is then a jittable, differentiable function of the room graph (and, through
 :func:`lexisg_jax.optim.optimize`'s implicit gradient, of its edge measurements), and
 scenes padded to one bucket stack for ``jax.vmap``.
 """

@@ -17,7 +17,8 @@ room node of its own:
   unchanged and the area on its room's pose.
 
 Scores, exports and pictures then see every area as a room (:func:`area_roots` maps an
-area node back to its room, for views of the whole room).
+area node back to its room, for views of the whole room). Removing a room (or merging
+it) leaves its area nodes as rooms of their own (``area_of`` -1).
 """
 
 from __future__ import annotations
