@@ -7,7 +7,8 @@ Layers and frames
   frame range ``[frame_start, frame_end)`` of the batch the room was reconstructed from
   (``-1, -1`` when unknown), a failure flag with a :class:`FailureReason` code, and the
   room's point cloud ``P_ri``, **in the room frame**, as ``(offset, count)`` into the
-  flat buffer ``SceneGraph.room_points``.
+  flat buffer ``SceneGraph.room_points``. A node can be an open-plan area of another
+  room (``area_of``: that room's slot; :mod:`~lexisg_jax.scene_graph.areas`).
 * **Objects** ``v_oi`` (:class:`ObjectNodes`): parent room index, pose ``T_ri_oi``
   (object-to-room, Sim3) **relative to the parent room**, feature vector ``f_oi``
   ``(D,)``, integer label id, axis-aligned bounding box ``aabb = [min, max]`` in the
@@ -50,6 +51,7 @@ Modules
 (building, padding, reserving, stacking), :mod:`~lexisg_jax.scene_graph.points` (point
 buffers), :mod:`~lexisg_jax.scene_graph.rooms` and :mod:`~lexisg_jax.scene_graph.objects`
 (updates), :mod:`~lexisg_jax.scene_graph.merge` (merging two rooms),
+:mod:`~lexisg_jax.scene_graph.areas` (open-plan areas as room nodes),
 :mod:`~lexisg_jax.scene_graph.world` (world-frame views) and
 :mod:`~lexisg_jax.scene_graph.validate` (the eager whole-scene check).
 """
