@@ -302,13 +302,16 @@ def test_first_linearisation_in_the_loop_takes_the_same_steps(n):
 
 
 def test_one_compile_per_bucket():
-    before = optim_api._solve_one._cache_size()
+    def compiled() -> int:  # programs of every entry point (default and classic emitters)
+        return sum(f._cache_size() for f in optim_api._SOLVERS.values())
+
+    before = compiled()
     optimize(_graph(5, 20).graph)
-    after_first = optim_api._solve_one._cache_size()
+    after_first = compiled()
     assert after_first - before <= 1  # 0 if an earlier test compiled this bucket
     for n, seed in [(6, 21), (8, 22), (4, 23)]:  # other true sizes, same bucket
         optimize(_graph(n, seed).graph)
-    assert optim_api._solve_one._cache_size() == after_first
+    assert compiled() == after_first
 
 
 def test_vmap_over_graphs_of_different_sizes_equals_per_graph_solves():
