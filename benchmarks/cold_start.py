@@ -48,6 +48,7 @@ def _child(out: str, demo_args: list[str]) -> None:
     from contextlib import redirect_stdout
 
     os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as lexisg sets both
     import jax
     import jax.monitoring
 
@@ -186,7 +187,7 @@ def main() -> None:
     lines = [
         *_machine.report_head("The demo from a cold start (simulated front end)", f"{cmd} --write"),
         f"Machine: {_machine.describe()}, shared with other jobs (load average {', '.join(loads)} at the start and after each "
-        "step); XLA single-threaded, as `lexisg` sets it.",
+        "step); XLA and OpenBLAS single-threaded, as `lexisg` sets them.",
         "",
         f"Each row is a fresh process of `{demo_cmd}` ({cold['frames']} frames, SIMULATED front end). "
         "*Cold*: an empty compilation-cache folder. *Warm*: the same folder again. The instrumented run has no "

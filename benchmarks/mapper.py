@@ -39,8 +39,9 @@ import sys
 import time
 from pathlib import Path
 
-# As the ``lexisg`` command does: single-threaded XLA (small kernels, shared CPU).
+# As the ``lexisg`` command does: single-threaded XLA and OpenBLAS (small kernels, shared CPU).
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import jax  # noqa: E402
 

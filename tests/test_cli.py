@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 from pathlib import Path
 
@@ -105,6 +106,15 @@ def test_the_cli_module_loads_no_jax():
     code = "import sys, lexisg_jax.cli; print(sorted(m for m in ('jax', 'numpy', 'scipy', 'torch') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_lexisg_sets_single_threaded_blas_unless_the_user_set_it(monkeypatch, tmp_path, capsys):
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    assert main(["eval", str(tmp_path / "missing")]) == EXIT_USER  # refused before JAX loads
+    assert os.environ["OPENBLAS_NUM_THREADS"] == "1"
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "2")
+    assert main(["eval", str(tmp_path / "missing")]) == EXIT_USER
+    assert os.environ["OPENBLAS_NUM_THREADS"] == "2"
 
 
 def test_a_non_empty_out_is_refused_without_overwrite_and_only_outputs_are_cleared(capsys, tmp_path):

@@ -33,9 +33,12 @@ XLA runs single-threaded (``XLA_FLAGS=--xla_cpu_multi_thread_eigen=false
 intra_op_parallelism_threads=1`` unless ``XLA_FLAGS`` is already set): the mapper's
 kernels are small, and on a busy CPU a multi-threaded XLA loses far more to thread
 hand-offs than it gains (the pose-graph solve ran 10-50x slower on the shared 2-core
-box). JAX compiles the mapper's kernels once per process; the compiled code is cached on
-disk in ``$LEXISG_JAX_CACHE`` (default ``~/.cache/lexisg_jax/jax``; ``off`` disables)
-so later runs start faster.
+box). For the same reason LAPACK runs on one thread (``OPENBLAS_NUM_THREADS=1`` unless
+set): the optimiser's dense solve of the mapper's 64-slot graph took a median 20 ms of CPU
+time on one thread and 920 ms with OpenBLAS's own threads on that box under load. JAX
+compiles the mapper's kernels once per process; the compiled code is cached on disk in
+``$LEXISG_JAX_CACHE`` (default ``~/.cache/lexisg_jax/jax``; ``off`` disables) so later
+runs start faster.
 """
 
 from __future__ import annotations

@@ -11,6 +11,8 @@ from ..errors import LexisgError
 
 EXIT_OK, EXIT_INTERNAL, EXIT_USER, EXIT_NO_MAP, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+#: Threads of OpenBLAS (LAPACK under jax.numpy.linalg and scipy), set before numpy loads.
+SINGLE_THREAD_BLAS = "1"
 
 #: Front-end name -> "module:factory" (imported only when asked for).
 SIMULATED = "simulated"

@@ -8,7 +8,7 @@ import sys
 from typing import Optional, Sequence
 
 from ..errors import LexisgError
-from .common import EXIT_INTERRUPTED, EXIT_USER, SINGLE_THREAD_XLA, _heavy_start
+from .common import EXIT_INTERRUPTED, EXIT_USER, SINGLE_THREAD_BLAS, SINGLE_THREAD_XLA, _heavy_start
 from .demo import cmd_demo
 from .evaluate import cmd_eval
 from .optimize import cmd_optimize
@@ -31,6 +31,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except SystemExit as exit_:
         return int(exit_.code or 0)
     os.environ.setdefault("XLA_FLAGS", SINGLE_THREAD_XLA)
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", SINGLE_THREAD_BLAS)  # read when numpy loads
     try:
         if args.command not in CHECK_FIRST:
             _heavy_start()
