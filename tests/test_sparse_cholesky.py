@@ -19,6 +19,7 @@ from lexisg_jax import LexisgError
 from lexisg_jax.graph import make_room_graph, stack_graphs
 from lexisg_jax.optim import OptimizerConfig, optimize, sparse_plan
 from lexisg_jax.optim import sparse_cholesky as sc
+from lexisg_jax.optim import sparse_planning as sp
 from lexisg_jax.random_graphs import perturb_poses, random_room_graph
 from lexisg_jax.sim3 import Sim3
 
@@ -316,7 +317,7 @@ def test_segments_cover_the_steps_in_order_and_bound_their_shapes():
     rng = onp.random.default_rng(0)
     shapes = [tuple(int(v) for v in rng.integers(1, 9, size=3)) for _ in range(30)]
     for cap in (1, 4, 10, 30, 40):
-        segs = sc._segment_steps(shapes, 7, max_segments=cap)
+        segs = sp._segment_steps(shapes, 7, max_segments=cap)
         assert 1 <= len(segs) <= min(cap, len(shapes))
         assert segs[0][0] == 0 and segs[-1][1] == len(shapes)
         for (a, z, shape), nxt in zip(segs, segs[1:] + [(len(shapes),)]):
@@ -331,7 +332,7 @@ def test_segmented_plan_scans_steps_and_still_matches_dense(monkeypatch):
     # Force few segments so that several steps share one padded, scanned shape.
     graph = random_room_graph(128, seed=3, loop_closure_fraction=0.3).graph
     full = sc.plan_stats(sc.plan_sparse(graph, 7))
-    monkeypatch.setattr(sc, "_MAX_SEGMENTS", 3)
+    monkeypatch.setattr(sp, "_MAX_SEGMENTS", 3)
     plan = sc.plan_sparse(graph, 7)
     stats = sc.plan_stats(plan)
     assert stats["segments"] <= 3 < full["segments"]
@@ -344,7 +345,7 @@ def test_segmented_plan_scans_steps_and_still_matches_dense(monkeypatch):
 
 @pytest.mark.parametrize("segments", [3, 24])
 def test_factor_solve_in_one_pass_equals_factor_then_solve(monkeypatch, segments):
-    monkeypatch.setattr(sc, "_MAX_SEGMENTS", segments)
+    monkeypatch.setattr(sp, "_MAX_SEGMENTS", segments)
     graph = random_room_graph(64, seed=8, loop_closure_fraction=0.3).graph
     plan = sc.plan_sparse(graph, 7)
     diag, hij, rhs, want = _random_system(graph, 7, seed=8)
@@ -362,7 +363,7 @@ def test_level_runs_of_one_padded_shape_form_one_step():
     # (4, 16), (3, 24) and (4, 16) node blocks: the two runs of one shape must become
     # one step. (Keyed by shape, one of them used to overwrite the other, so its
     # supernodes were never factorised: a wrong LM step on slambook2's sphere.g2o.)
-    out = sc._split_level([3, 4, 4], [17, 16, 13], [10, 11, 12], 6)
+    out = sp._split_level([3, 4, 4], [17, 16, 13], [10, 11, 12], 6)
     shapes = [shape for shape, _ in out]
     assert len(shapes) == len(set(shapes))
     assert sorted(m for _, group in out for m in group) == [10, 11, 12]
@@ -379,7 +380,7 @@ def test_plan_of_a_dense_sphere_factorises_every_node():
 
     graph, _ = read_g2o(shared_file("slambook2", "ch10", "sphere.g2o"))
     free = _free(graph)
-    _, _, _, levels, _ = sc._plan_arrays(
+    _, _, _, levels, _ = sp._plan_arrays(
         onp.asarray(graph.edges.i), onp.asarray(graph.edges.j),
         onp.asarray(graph.edges.valid), free, 6,
     )
