@@ -236,11 +236,28 @@ def _dense_solve(diag, hij, rhs, i, j, fixed):
     return jnp.where(fixed[:, None], 0.0, x.reshape(n, b))
 
 
+_SYM_PRODUCTS = 0.5 * (onp.einsum("aij,bjk->abik", _GENERATORS, _GENERATORS)
+                       + onp.einsum("bij,ajk->abik", _GENERATORS, _GENERATORS))
+"""``(G_a G_b + G_b G_a) / 2``: ``d^2 R Exp(w) / dw_a dw_b = R (G_a G_b + G_b G_a) / 2``."""
+
+
+def _second_order_blocks(rot, trans, d):
+    """The residual-curvature term Gauss-Newton drops, ``(n, 3, 3)`` per node's rotation
+    block: ``0.5 <df/dR_i, R_i (G_a G_b + G_b G_a) / 2>`` (the residuals are linear in
+    ``R`` and ``t``, so this is the whole of it, and it is block diagonal). With it the
+    step is Newton's on ``f`` (quadratic convergence; Gauss-Newton converges only
+    linearly on ``f``'s large residuals: 73 steps from GTSAM's sphere2500 answer)."""
+    gr = jax.grad(sesync_objective)(rot, trans, d)
+    return 0.5 * jnp.einsum("ncd,nce,abed->nab", gr, rot, jnp.asarray(_SYM_PRODUCTS, rot.dtype))
+
+
 @jax.jit
-def _gn_step(rot, trans, lam, rotations_free, d, plan):
-    """One damped Gauss-Newton step on ``f``; ``rotations_free = 0``: the exact
-    minimiser over the translations alone (``f`` is quadratic in them)."""
+def _gn_step(rot, trans, lam, rotations_free, d, plan, newton=0.0):
+    """One damped Gauss-Newton step on ``f``, or Newton's (``newton = 1``: with
+    :func:`_second_order_blocks`); ``rotations_free = 0``: the exact minimiser over the
+    translations alone (``f`` is quadratic in them)."""
     diag, hij, g = _gn_system(rot, trans, d)
+    diag = diag.at[:, 3:, 3:].add(newton * rotations_free * _second_order_blocks(rot, trans, d))
     n = rot.shape[0]
     dt = diag.dtype
     keep = jnp.ones(6, dt).at[3:].set(rotations_free)
@@ -267,18 +284,25 @@ def _optimal_translations(rot, trans, d, plan):
 
 
 def _refine(rot, trans, data, plan, gtol: float, max_steps: int = 100):
-    """Damped Gauss-Newton on ``f`` until its gradient is below ``gtol`` (or no step
-    decreases ``f``); returns the point and the number of accepted steps."""
+    """Damped Newton on ``f`` until its gradient is below ``gtol`` (or no step decreases
+    ``f``); where Newton's step fails (its Hessian indefinite away from a minimum, or no
+    decrease) the Gauss-Newton step of the same damping is tried before the damping
+    grows. Returns the point, the number of accepted steps and whether it is critical."""
     f = float(sesync_objective(rot, trans, data))
     lam, steps, critical = 1e-9, 0, False
     one = jnp.ones((), rot.dtype)
     for _ in range(max_steps):
-        rot2, trans2, f2, g = _gn_step(rot, trans, jnp.full((), lam, rot.dtype), one, data, plan)
-        f2 = float(f2)
-        if float(g) <= gtol:
-            critical = True
-            break
-        if onp.isfinite(f2) and f2 <= f:
+        accepted = False
+        for newton in (1.0, 0.0):
+            rot2, trans2, f2, g = _gn_step(rot, trans, jnp.full((), lam, rot.dtype), one, data,
+                                           plan, jnp.full((), newton, rot.dtype))
+            f2 = float(f2)
+            if float(g) <= gtol:
+                return rot, trans, steps, True
+            if onp.isfinite(f2) and f2 <= f:
+                accepted = True
+                break
+        if accepted:
             stalled = f - f2 <= 1e-15 * max(f, 1e-300)
             rot, trans, f, steps = rot2, trans2, f2, steps + 1
             lam = max(lam / 10.0, 1e-12)
