@@ -89,22 +89,24 @@ def _deep_bytes(obj: object, seen: set) -> int:
 
 
 def _map_bytes(mapper: StreamingMapper) -> int:
-    """Everything the map holds: room and edge records (superseded ones included: the
-    scene graph keeps their ids, poses and provenance), the per-frame log, the
-    optimiser log and the room graph, as Python objects with their arrays."""
-    return _deep_bytes([mapper.rooms, mapper.edges, mapper.log, mapper.optimizer_log, mapper.graph], set())
+    """Everything the map holds: the state (the scene graph pytree, the hysteresis state,
+    the loop-closure database), the frame store beside it (per room and per edge,
+    superseded ones included: their ids, poses and provenance), the per-frame log and
+    the optimiser log, as Python objects with their arrays."""
+    return _deep_bytes([mapper.state, mapper.store, mapper.pairs, mapper.labels, mapper.log, mapper.optimizer_log],
+                       set())
 
 
 def _map_array_bytes(mapper: StreamingMapper) -> int:
-    """Only the data bytes of the map's big arrays (the measure used before 07:00 UTC)."""
+    """Only the data bytes of the map's big arrays."""
     total = 0
-    for r in mapper.rooms:
+    for r in mapper.result().rooms:
         for a in (r.frame_ids, r.local_poses, r.points, r.colors, r.features, r.images):
             total += 0 if a is None else a.nbytes
         total += sum(d.nbytes for d in r.boundary_depth.values())
         o = r.objects
         total += sum(x.nbytes for x in (o.poses, o.features, o.aabb, o.extents, o.points, o.point_object))
-    for e in mapper.edges:
+    for e in mapper.result().edges:
         total += sum(x.nbytes for x in (e.measured, e.sqrt_info, e.p_ids, e.q_ids, e.T_pq, e.pair_valid))
     total += sum(a.nbytes for a in mapper.log._data.values())
     return total
@@ -164,7 +166,7 @@ def _run(world: FakeWorld, frames: int, sample_every: int = 0):
         if sample_every and (i + 1) % sample_every == 0:
             used, free = _malloc_mb()
             samples.append((i + 1, _rss_mb(), _map_bytes(mapper) / 2**20, _map_array_bytes(mapper) / 2**20,
-                            used, free, sum(r.live for r in mapper.rooms), len(jax.live_arrays()), _COMPILES[0]))
+                            used, free, mapper.live_room_count(), len(jax.live_arrays()), _COMPILES[0]))
     result = mapper.finish()
     return result, time.perf_counter() - t0, samples
 

@@ -125,7 +125,7 @@ def test_merge_of_rooms_that_do_not_overlap_is_proposed_and_rejected():
     """Two rooms that never see each other are proposed for a merge (tau_s = -1: every
     stored room looks alike); the mapper's geometric verification rejects it. A revisit
     of one room, proposed the same way, is accepted (so the check can pass)."""
-    from lexisg_jax.mapper.state import RoomRecord
+    from lexisg_jax.mapper.store import RoomFrames
     from lexisg_jax.mapper.streaming import StreamingMapper
 
     world = make_world(WorldConfig(seed=3, plan=FloorPlanConfig(n_rooms=5), texture_size=128))
@@ -145,7 +145,7 @@ def test_merge_of_rooms_that_do_not_overlap_is_proposed_and_rejected():
         for k, ids in enumerate((first, second)):
             imgs = onp.stack([seq.rgb(int(i)) for i in ids])
             feats = onp.asarray(fe.cue_encoder.encode_images(imgs))
-            mapper._finalise_room(RoomRecord(id=k, frame_ids=onp.asarray(ids), segment=(int(ids[0]), int(ids[-1])),
+            mapper._finalise_room(RoomFrames(id=k, frame_ids=onp.asarray(ids), segment=(int(ids[0]), int(ids[-1])),
                                              features=feats, images=imgs))
         return mapper
 

@@ -59,7 +59,7 @@ def test_scene_graph_save_load_gives_identical_arrays(result, tmp_path):
     back = load_map(tmp_path / "sg")
     assert back.saved_up is not None and onp.array_equal(back.up, result.up)  # the up vector is recorded
     want = _leaves(dataclasses.replace(result, saved_up=result.up,
-                                       rooms=[dataclasses.replace(r, images=None) for r in result.rooms]))
+                                       frames=[dataclasses.replace(r, images=None) for r in result.frames]))
     got = _leaves(back)
     assert set(want) == set(got)
     arrays = 0

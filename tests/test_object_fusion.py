@@ -10,7 +10,7 @@ from lexisg_jax.graph import add_room, empty_room_graph
 from lexisg_jax.mapper.config import MapperConfig
 from lexisg_jax.mapper.object_fusion import fuse_map_objects, object_overlap
 from lexisg_jax.mapper.objects import ObjectConfig, ObjectEntry, apply_params, pack_objects
-from lexisg_jax.mapper.state import MapResult, RoomRecord, Timing
+from lexisg_jax.mapper.state import MapResult, RoomRecord
 from lexisg_jax.sim3 import Sim3
 
 RNG = onp.random.default_rng(3)
@@ -45,8 +45,7 @@ def _map(rooms):
     graph = empty_room_graph(8, 8)
     for pose in poses:
         graph, _ = add_room(graph, Sim3(jnp.asarray(pose)))
-    return MapResult(config=MapperConfig(), graph=graph, rooms=records, edges=[], log={}, timing=Timing(),
-                     optimizer_log=[], object_feature_dim=4)
+    return MapResult.from_records(MapperConfig(), graph, records)
 
 
 def _two_rooms():

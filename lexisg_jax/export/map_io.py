@@ -1,19 +1,24 @@
-"""Saving and loading a :class:`~lexisg_jax.mapper.state.MapResult` (the scene graph).
+"""Saving and loading a :class:`~lexisg_jax.mapper.state.MapResult`: its scene graph and frame store.
 
 Format: a folder with
 
-* ``scene_graph.json``: the structure (format version, mapper config, every room
-  record's scalar fields and status / reason, every edge record's scalars, object
-  labels and track ids, timings, the optimiser log, and ``up``: the map's estimated
-  gravity-up, world frame, with each room's in its ``rooms`` entry, room frame, and its
-  source, see :mod:`lexisg_jax.rooms.gravity`);
-* ``scene_graph.npz``: every array, stored with its dtype (lossless): the room
-  graph (``graph/...``), per room ``rooms/<id>/<field>`` (frame ids, local poses,
-  points, colours, features, boundary depths, objects), per edge
-  ``edges/<k>/<field>`` and the per-frame log ``log/<field>``.
+* ``scene_graph.npz``: every array, stored with its dtype (lossless): every leaf of the
+  :class:`~lexisg_jax.scene_graph.SceneGraph` pytree under ``scene/<path>`` (room poses,
+  edges, frame ranges, failure flags, room and object clouds, object nodes), the frame
+  store per room under ``rooms/<id>/<field>`` (stream ids, camera-to-room poses, point
+  colours and open-plan area labels aligned with the room's cloud rows, features,
+  boundary depths, object extras), the frame pairs of every edge under
+  ``edges/<k>/<field>`` and the per-frame log under ``log/<field>``;
+* ``scene_graph.json``: the structure (format version, mapper config, the object label
+  table, every room's and edge's scalars, each room's status as the scene graph gives
+  it (for reading; the scene graph is the record), the failure texts, timings, the optimiser log,
+  merge rejections, and ``up``: the map's estimated gravity-up, world frame, with each
+  room's in its ``rooms`` entry, room frame, and its source, see
+  :mod:`lexisg_jax.rooms.gravity`).
 
-Batch images are not saved unless ``include_images=True`` (they are large and only
-needed to continue mapping); everything else round-trips exactly.
+:func:`load_map` rebuilds the scene graph leaf by leaf, so a loaded map is the same
+pytree (numpy leaves). Batch images are not saved unless ``include_images=True`` (they
+are large and only needed to continue mapping); everything else round-trips exactly.
 """
 
 from __future__ import annotations
@@ -22,26 +27,26 @@ import dataclasses
 import json
 from os import PathLike
 from pathlib import Path
-from typing import Any, Dict
+from typing import Any, Callable, Dict, Iterator, Tuple
 
 import numpy as onp
 
 from ..errors import LexisgError
-from ..graph import RoomEdges, RoomPoseGraph
 from ..mapper.config import MapperConfig
-from ..mapper.objects import ObjectConfig, RoomObjects
-from ..mapper.state import EdgeRecord, MapResult, RoomRecord, Timing
-from ..sim3 import Sim3
+from ..mapper.objects import ObjectConfig
+from ..mapper.state import MapResult, Timing
+from ..mapper.store import EdgePairs, RoomFrames
+from ..scene_graph import LabelTable, empty_scene_graph
 
 __all__ = ["FORMAT_VERSION", "load_map", "save_map"]
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 JSON_NAME = "scene_graph.json"
 NPZ_NAME = "scene_graph.npz"
 
-_OBJ_ARRAYS = ("poses", "features", "aabb", "extents", "num_frames", "points", "point_object")
-_ROOM_ARRAYS = ("frame_ids", "local_poses", "points", "colors")
-_EDGE_ARRAYS = ("measured", "sqrt_info", "p_ids", "q_ids", "T_pq", "pair_valid")
+_ROOM_ARRAYS = ("frame_ids", "local_poses", "colors", "unregistered", "object_slots", "object_extents",
+                "object_num_frames")
+_EDGE_ARRAYS = ("p_ids", "q_ids", "T_pq", "pair_valid")
 
 
 def _config_dict(cfg: MapperConfig) -> Dict[str, Any]:
@@ -59,62 +64,75 @@ def _config_from(d: Dict[str, Any]) -> MapperConfig:
     return MapperConfig(**d)
 
 
+def _scene_arrays(obj: Any, prefix: str = "scene") -> Iterator[Tuple[str, Any]]:
+    """``(scene/<field>/..., leaf)`` of every leaf of the scene graph pytree."""
+    if dataclasses.is_dataclass(obj):
+        for f in dataclasses.fields(obj):
+            yield from _scene_arrays(getattr(obj, f.name), f"{prefix}/{f.name}")
+    else:
+        yield prefix, obj
+
+
+def _scene_from(template: Any, get: Callable[[str], onp.ndarray], prefix: str = "scene") -> Any:
+    """``template`` (a scene graph) with every leaf read by its name."""
+    if dataclasses.is_dataclass(template):
+        return dataclasses.replace(template, **{f.name: _scene_from(getattr(template, f.name), get, f"{prefix}/{f.name}")
+                                                for f in dataclasses.fields(template)})
+    return get(prefix)
+
+
 def save_map(result: MapResult, directory: str | PathLike, include_images: bool = False) -> Path:
     """Write ``result`` to ``directory`` (created); returns the folder."""
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
-    arrays: Dict[str, onp.ndarray] = {}
-    g = result.graph
-    for name, value in (
-        ("graph/poses", g.poses.wxyz_xyz_logs), ("graph/node_mask", g.node_mask),
-        ("graph/anchor", g.anchor), ("graph/edges/i", g.edges.i), ("graph/edges/j", g.edges.j),
-        ("graph/edges/kind", g.edges.kind), ("graph/edges/measured", g.edges.measured.wxyz_xyz_logs),
-        ("graph/edges/sqrt_info", g.edges.sqrt_info), ("graph/edges/valid", g.edges.valid),
-    ):
-        arrays[name] = onp.asarray(value)
+    sg = result.scene_graph
+    arrays: Dict[str, onp.ndarray] = {name: onp.asarray(x) for name, x in _scene_arrays(sg)}
     rooms = []
     gravity = result.gravity() if result.saved_up is None else None
     room_ups = gravity.rooms if gravity is not None else {}
-    for r in result.rooms:
+    for r, view in zip(result.frames, result.rooms):
         base = f"rooms/{r.id}/"
         for name in _ROOM_ARRAYS:
             arrays[base + name] = onp.asarray(getattr(r, name))
-        if r.features is not None:
-            arrays[base + "features"] = onp.asarray(r.features)
-        if include_images and r.images is not None:
-            arrays[base + "images"] = onp.asarray(r.images)
+        for name, value in (("features", r.features), ("areas", r.areas),
+                            ("images", r.images if include_images else None)):
+            if value is not None:
+                arrays[base + name] = onp.asarray(value)
         for fid, depth in r.boundary_depth.items():
             arrays[f"{base}boundary_depth/{fid}"] = onp.asarray(depth)
-        for name in _OBJ_ARRAYS:
-            arrays[f"{base}objects/{name}"] = onp.asarray(getattr(r.objects, name))
         rooms.append({
-            "id": r.id, "segment": list(r.segment), "status": r.status, "reason": r.reason,
-            "node": r.node, "merged_from": list(r.merged_from), "merged_into": r.merged_into,
-            "closed": r.closed, "boundary_frames": [int(f) for f in r.boundary_depth],
-            "has_features": r.features is not None,
-            "has_images": bool(include_images and r.images is not None),
-            "object_labels": list(r.objects.labels),
-            "object_track_ids": [list(t) for t in r.objects.track_ids],
+            "id": r.id, "status": view.status, "segment": list(view.segment), "node": r.node, "reason": r.reason,
+            "merged_from": list(r.merged_from), "merged_into": r.merged_into, "closed": r.closed,
+            "boundary_frames": [int(f) for f in r.boundary_depth],
+            "has": [n for n, v in (("features", r.features), ("areas", r.areas),
+                                   ("images", r.images if include_images else None)) if v is not None],
+            "object_track_ids": [list(t) for t in r.object_track_ids],
             **({"up": [float(v) for v in room_ups[r.id].up], "up_source": room_ups[r.id].source}
                if r.id in room_ups else {}),
         })
     edges = []
-    for k, e in enumerate(result.edges):
+    for k, e in enumerate(result.pairs):
         for name in _EDGE_ARRAYS:
             arrays[f"edges/{k}/{name}"] = onp.asarray(getattr(e, name))
-        edges.append({"a": e.a, "b": e.b, "kind": e.kind, "inliers": e.inliers, "note": e.note, "live": e.live})
+        if e.superseded is not None:
+            arrays[f"edges/{k}/superseded_measured"] = e.superseded[1]
+            arrays[f"edges/{k}/superseded_sqrt_info"] = e.superseded[2]
+        edges.append({"a": e.a, "b": e.b, "slot": e.slot, "inliers": e.inliers, "note": e.note,
+                      "superseded_kind": None if e.superseded is None else e.superseded[0]})
     for name, value in result.log.items():
         arrays[f"log/{name}"] = onp.asarray(value)
     meta = {
         "format": "lexisg_jax scene graph",
         "version": FORMAT_VERSION,
         "config": _config_dict(result.config),
+        "labels": list(result.labels.names),
+        "object_feature_dim": result.object_feature_dim,
         "rooms": rooms,
         "edges": edges,
         "log_fields": list(result.log),
         "timing": dataclasses.asdict(result.timing),
         "optimizer_log": result.optimizer_log,
-        "object_feature_dim": result.object_feature_dim,
+        "merge_rejections": [list(m) for m in result.merge_rejections],
         "up": None if result.up is None else [float(v) for v in result.up],
     }
     (out / JSON_NAME).write_text(json.dumps(meta, indent=1), encoding="utf-8")
@@ -148,47 +166,32 @@ def load_map(directory: str | PathLike) -> MapResult:
             raise LexisgError(f"{d / NPZ_NAME}: array {name!r} missing")
         return arrays[name]
 
-    # Arrays stay numpy, exactly as saved (no cast to the JAX default dtype).
-    graph = RoomPoseGraph(
-        poses=Sim3(get("graph/poses")),
-        node_mask=get("graph/node_mask"),
-        anchor=get("graph/anchor"),
-        edges=RoomEdges(
-            i=get("graph/edges/i"), j=get("graph/edges/j"),
-            kind=get("graph/edges/kind"),
-            measured=Sim3(get("graph/edges/measured")),
-            sqrt_info=get("graph/edges/sqrt_info"), valid=get("graph/edges/valid"),
-        ),
-    )
-    rooms = []
+    # The scene graph leaf by leaf; arrays stay numpy, exactly as saved.
+    scene = _scene_from(empty_scene_graph(int(meta["object_feature_dim"]), 1, 1, 1, 1, 1), get)
+    frames = []
     for m in meta["rooms"]:
         base = f"rooms/{m['id']}/"
-        objects = RoomObjects(
-            **{name: get(f"{base}objects/{name}") for name in _OBJ_ARRAYS},
-            labels=tuple(m["object_labels"]),
-            track_ids=tuple(tuple(int(v) for v in t) for t in m["object_track_ids"]),
-        )
-        rooms.append(RoomRecord(
-            id=int(m["id"]), frame_ids=get(base + "frame_ids"), segment=tuple(m["segment"]),
-            status=m["status"], reason=m["reason"], node=int(m["node"]),
-            local_poses=get(base + "local_poses"), points=get(base + "points"), colors=get(base + "colors"),
-            objects=objects,
-            features=get(base + "features") if m["has_features"] else None,
-            images=get(base + "images") if m["has_images"] else None,
+        opt = {name: get(base + name) if name in m["has"] else None for name in ("features", "areas", "images")}
+        frames.append(RoomFrames(
+            id=int(m["id"]), segment=tuple(int(v) for v in m["segment"]), node=int(m["node"]), reason=m["reason"],
+            **{name: get(base + name) for name in _ROOM_ARRAYS}, **opt,
             boundary_depth={int(f): get(f"{base}boundary_depth/{f}") for f in m["boundary_frames"]},
+            object_track_ids=tuple(tuple(int(v) for v in t) for t in m["object_track_ids"]),
             merged_from=tuple(m["merged_from"]), merged_into=int(m["merged_into"]), closed=bool(m["closed"]),
         ))
-    edges = []
+    pairs = []
     for k, m in enumerate(meta["edges"]):
-        edges.append(EdgeRecord(
-            a=int(m["a"]), b=int(m["b"]), kind=int(m["kind"]),
-            **{name: get(f"edges/{k}/{name}") for name in _EDGE_ARRAYS},
-            inliers=int(m["inliers"]), note=m["note"], live=bool(m["live"]),
-        ))
-    log = {name: get(f"log/{name}") for name in meta["log_fields"]}
+        sup = None
+        if m["superseded_kind"] is not None:
+            sup = (int(m["superseded_kind"]), get(f"edges/{k}/superseded_measured"),
+                   get(f"edges/{k}/superseded_sqrt_info"))
+        pairs.append(EdgePairs(a=int(m["a"]), b=int(m["b"]), slot=int(m["slot"]),
+                               **{name: get(f"edges/{k}/{name}") for name in _EDGE_ARRAYS},
+                               inliers=int(m["inliers"]), note=m["note"], superseded=sup))
     return MapResult(
-        config=_config_from(meta["config"]), graph=graph, rooms=rooms, edges=edges, log=log,
+        config=_config_from(meta["config"]), scene_graph=scene, labels=LabelTable(meta["labels"]), frames=frames,
+        pairs=pairs, log={name: get(f"log/{name}") for name in meta["log_fields"]},
         timing=Timing(**meta["timing"]), optimizer_log=meta["optimizer_log"],
-        object_feature_dim=int(meta["object_feature_dim"]),
+        merge_rejections=[tuple(m) for m in meta["merge_rejections"]],
         saved_up=None if meta.get("up") is None else onp.asarray(meta["up"], onp.float64),
     )

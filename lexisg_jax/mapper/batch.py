@@ -63,7 +63,7 @@ def map_sequence(
         k += len(block)
         if bar is not None:
             bar.update(len(block))
-            bar.set_postfix(rooms=sum(r.live for r in mapper.rooms))
+            bar.set_postfix(rooms=mapper.live_room_count())
         block.clear()
 
     for img in images:

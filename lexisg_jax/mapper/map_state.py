@@ -1,9 +1,9 @@
 """A mapped scene as pytrees: its :class:`~lexisg_jax.scene_graph.SceneGraph` and keyframes.
 
-:func:`map_scene_graph` builds the scene graph of a :class:`~lexisg_jax.mapper.state.MapResult`:
-the room pose graph as is (live rooms are its Sim(3) nodes, transition and
-loop-closure edges its edges), each live room's frame range and cloud (room frame)
-and its objects (room frame), in capacity buckets. :func:`map_keyframes` lists the
+:func:`map_scene_graph` gives the scene graph of a :class:`~lexisg_jax.mapper.state.MapResult`:
+the mapper's state (live rooms are its Sim(3) nodes, transition and loop-closure edges
+its edges, each room's frame range and cloud and its objects in room frames, in
+capacity buckets). :func:`map_keyframes` lists the
 keyframes as ``(node, camera-to-room pose)`` rows, so :func:`keyframe_positions` gives
 their world positions from any room poses: a mapped scene's ATE is then a jittable,
 differentiable function of the room graph (and, through
@@ -20,22 +20,12 @@ import jax_dataclasses as jdc
 import numpy as onp
 from jax import numpy as jnp
 
-from ..graph import EdgeKind, RoomPoseGraph, add_edge, capacity_bucket
-from ..scene_graph import (
-    FailureReason,
-    LabelTable,
-    SceneGraph,
-    add_room,
-    add_room_objects,
-    reserve_scene_graph,
-    scene_graph_from_rooms,
-    set_room_failure,
-    set_room_points,
-)
+from ..graph import RoomPoseGraph, capacity_bucket
+from ..scene_graph import LabelTable, SceneGraph
 from ..sim3 import Sim3
 
 if TYPE_CHECKING:
-    from .state import MapResult, RoomRecord
+    from .state import MapResult
 
 __all__ = ["MapKeyframes", "failed_room_poses", "keyframe_poses", "keyframe_positions", "map_keyframes",
            "map_scene_graph"]
@@ -88,77 +78,20 @@ def keyframe_poses(rooms: RoomPoseGraph, keyframes: MapKeyframes) -> Sim3:
 
 
 def map_scene_graph(result: "MapResult") -> Tuple[SceneGraph, LabelTable]:
-    """The scene graph of a map and the table of its object labels (eager).
-
-    Rooms are the live rooms (graph nodes, the mapper's slots); room clouds and objects
-    stay in their room frames, so the scene graph's world views follow any new room
-    poses. Each failed room follows as a node marked failed
-    (``room_attrs.failed``, ``failure_reason`` :data:`FailureReason.RECONSTRUCTION`; its
-    text in ``RoomRecord.reason``) with its frame range and no cloud, placed where the
-    live room before it (else after it) saw its first frame and linked to that room by
-    one weak leaf edge (``MapperConfig.gap_sigma``): the graph stays connected and a
-    leaf moves no other room, so the live rooms' optimum is unchanged.
-    """
-    rooms = result.live_rooms()
-    n_pts = sum(r.points.shape[0] for r in rooms)
-    n_obj = sum(r.objects.count for r in rooms)
-    n_obj_pts = sum(r.objects.points.shape[0] for r in rooms)
-    sg = scene_graph_from_rooms(
-        result.graph, result.object_feature_dim, capacity_bucket(n_obj),
-        capacity_bucket(n_pts + 16 * len(rooms)), capacity_bucket(n_obj_pts + 16 * max(n_obj, 1)))
-    attrs = sg.room_attrs
-    start = onp.asarray(attrs.frame_start).copy()
-    end = onp.asarray(attrs.frame_end).copy()
-    for r in rooms:
-        start[r.node], end[r.node] = int(r.segment[0]), int(r.segment[1]) + 1
-    sg = jdc.replace(sg, room_attrs=jdc.replace(attrs, frame_start=jnp.asarray(start), frame_end=jnp.asarray(end)))
-    labels = LabelTable()
-    dtype = onp.asarray(sg.room_points).dtype
-    for r in rooms:
-        if r.points.shape[0]:
-            rows = onp.zeros((capacity_bucket(r.points.shape[0], 16), 3), dtype)
-            rows[: r.points.shape[0]] = r.points
-            sg = set_room_points(sg, r.node, rows, onp.int32(r.points.shape[0]))
-        if r.objects.count:
-            sg, _ = add_room_objects(sg, r.node, r.objects, labels)
-    return _add_failed_rooms(sg, result), labels
-
-
-def _failure_host(result: "MapResult", failed: "RoomRecord") -> Tuple["RoomRecord", onp.ndarray] | None:
-    """The live room holding the keyframe nearest before the failed room's first frame
-    (else nearest after it), and that keyframe's camera-to-room pose."""
-    start = int(failed.segment[0])
-    best = None
-    for r in result.live_rooms():
-        ids = onp.asarray(r.frame_ids)
-        if not ids.size:
-            continue
-        before = ids <= start
-        k = int(onp.argmax(onp.where(before, ids, -1))) if before.any() else int(onp.argmin(ids))
-        key = (0, start - int(ids[k])) if before.any() else (1, int(ids[k]) - start)
-        if best is None or key < best[0]:
-            best = (key, r, onp.asarray(r.local_poses[k], onp.float64))
-    return None if best is None else (best[1], best[2])
-
-
-def _add_failed_rooms(sg: SceneGraph, result: "MapResult") -> SceneGraph:
-    failed = [(r, h) for r in result.failed_rooms() if (h := _failure_host(result, r)) is not None]
-    if not failed:
-        return sg
-    sg = reserve_scene_graph(sg, rooms=len(failed), edges=len(failed))
-    dtype = onp.asarray(sg.rooms.poses.wxyz_xyz_logs).dtype
-    info = jnp.asarray(onp.eye(7, dtype=dtype) / float(result.config.gap_sigma))
-    for room, (host, local) in failed:
-        place = Sim3(jnp.asarray(result.room_pose(host), dtype)) @ Sim3(jnp.asarray(local, dtype))
-        sg, node = add_room(sg, place, onp.int32(room.segment[0]), onp.int32(room.segment[1] + 1))
-        rooms = add_edge(sg.rooms, host.node, node, Sim3(jnp.asarray(local, dtype)), info, EdgeKind.TRANSITION)
-        sg = set_room_failure(jdc.replace(sg, rooms=rooms), node, FailureReason.RECONSTRUCTION)
-    return sg
+    """The scene graph of a map and the table of its object labels: the mapper's state
+    (:mod:`lexisg_jax.mapper.transitions`) as it stood when the result was taken. Rooms are
+    the live rooms (graph nodes, the mapper's slots) and each failed room as a node marked
+    failed (``room_attrs.failed``, ``failure_reason``
+    :data:`~lexisg_jax.scene_graph.FailureReason.RECONSTRUCTION`; its text in
+    ``RoomRecord.reason``) with its frame range and no cloud, on one weak leaf edge
+    (``MapperConfig.gap_sigma``) from the live room whose keyframe is nearest before its
+    first frame; room clouds and objects stay in their room frames."""
+    return result.scene_graph, result.labels
 
 
 def failed_room_poses(result: "MapResult") -> Dict[int, onp.ndarray]:
     """Room id -> ``(8,)`` world pose of each failed room's node in the map's scene graph
-    (see :func:`map_scene_graph`; a failed room with no live room to place it by is absent)."""
+    (a failed room with no live room to place it by is absent)."""
     sg = result.scene_graph
     slots = onp.flatnonzero(onp.asarray(sg.rooms.node_mask) & onp.asarray(sg.room_attrs.failed))
     start = onp.asarray(sg.room_attrs.frame_start)

@@ -1,26 +1,27 @@
-"""What the mapper knows: room records, edge records, the per-frame log, the result.
+"""The mapper's output: :class:`MapResult`, the scene graph with the frame store and diagnostics.
 
-These are host-side records (numpy arrays of data-dependent sizes) around the one
-pytree that is optimised, the :class:`~lexisg_jax.graph.RoomPoseGraph`. Room clouds
-and objects are stored in **room frames**; world coordinates are always derived
-from the current room poses (:meth:`MapResult.room_pose`), so optimisation never
-rewrites them.
+The map is the :class:`~lexisg_jax.scene_graph.SceneGraph` pytree the mapper's
+transitions built (:mod:`lexisg_jax.mapper.transitions`); :attr:`MapResult.rooms` and
+:attr:`MapResult.edges` are records read off it and the frame store beside it
+(:mod:`lexisg_jax.mapper.record_views`). Room clouds and objects are in **room frames**;
+world coordinates always come from the current room poses.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING, Dict, List, Optional, Tuple
+from typing import TYPE_CHECKING, Dict, List, Optional, Sequence, Tuple
 
 import numpy as onp
 
-from ..graph import EdgeKind, RoomPoseGraph
+from ..graph import RoomPoseGraph
 from ..rooms.gravity import MapUp, estimate_map_up, estimate_room_up, quat_wxyz_to_matrix
+from ..scene_graph import LabelTable, SceneGraph, object_points_world, room_points_world
 from .config import MapperConfig
-from .objects import RoomObjects, empty_room_objects
+from .records import EdgeRecord, FrameLog, RoomRecord, RoomStatus, Timing, compose_params
+from .store import EdgePairs, RoomFrames
 
 if TYPE_CHECKING:
-    from ..scene_graph import LabelTable, SceneGraph
     from .map_state import MapKeyframes
 
 __all__ = [
@@ -34,184 +35,25 @@ __all__ = [
 ]
 
 
-class RoomStatus:
-    """``RoomRecord.status`` values."""
-
-    OK = "ok"
-    """Reconstructed and live in the graph."""
-    FAILED = "failed"
-    """The reconstructor raised or returned non-finite output (``reason`` says which)."""
-    MERGED = "merged"
-    """Replaced by a loop-closure merge (``merged_into`` names the new room)."""
-
-
-@dataclasses.dataclass
-class RoomRecord:
-    """One finalised room batch (or a merge of two)."""
-
-    id: int
-    """Index in :attr:`MapResult.rooms` (creation order)."""
-    frame_ids: onp.ndarray
-    """``(F,)`` stream ids of the batch, in batch order (frame 0 anchors the room)."""
-    segment: Tuple[int, int]
-    """First and last stream id of the segment the batch was drawn from."""
-    status: str = RoomStatus.OK
-    reason: str = ""
-    node: int = -1
-    """Node index in the room graph (-1 unless live)."""
-    local_poses: onp.ndarray = dataclasses.field(default_factory=lambda: onp.zeros((0, 8)))
-    """``(F, 8)`` camera-to-room Sim3 parameters of the batch frames."""
-    points: onp.ndarray = dataclasses.field(default_factory=lambda: onp.zeros((0, 3)))
-    """``(P, 3)`` voxel-downsampled room cloud, room frame."""
-    colors: onp.ndarray = dataclasses.field(default_factory=lambda: onp.zeros((0, 3)))
-    """``(P, 3)`` RGB in ``[0, 1]``."""
-    objects: RoomObjects = dataclasses.field(default_factory=empty_room_objects)
-    features: Optional[onp.ndarray] = None
-    """``(F, D)`` image features of the batch frames (loop-closure database)."""
-    images: Optional[onp.ndarray] = None
-    """``(F, H, W, 3)`` uint8 batch images (kept for merges and boundary pairs)."""
-    boundary_depth: Dict[int, onp.ndarray] = dataclasses.field(default_factory=dict)
-    """Depth maps of the boundary frames (stream id -> ``(H, W)``), for scale ratios."""
-    unregistered: onp.ndarray = dataclasses.field(default_factory=lambda: onp.zeros(0, onp.int64))
-    """Stream ids of batch frames the reconstruction left unregistered (non-finite pose):
-    dropped from the room (no keyframe pose, points or pairs)."""
-    merged_from: Tuple[int, ...] = ()
-    merged_into: int = -1
-    areas: Optional[onp.ndarray] = None
-    """``(P,)`` area of each point when the open-plan split divided the room, else None."""
-    closed: bool = True
-    """Ended by a trigger (False for the room still open at the end of the stream)."""
-
-    @property
-    def live(self) -> bool:
-        return self.status == RoomStatus.OK
-
-    def __repr__(self) -> str:
-        why = f", reason={self.reason!r}" if self.reason else ""
-        return (f"RoomRecord(id={self.id}, status={self.status!r}, frames={self.frame_ids.size}, "
-                f"segment={tuple(self.segment)}, points={self.points.shape[0]}, "
-                f"objects={self.objects.count}{why})")
-
-
-@dataclasses.dataclass
-class EdgeRecord:
-    """A room-room edge with the pair data it was fused from (for re-estimation)."""
-
-    a: int
-    """Room record of the edge's source (``Z ~= T_a^-1 T_b``)."""
-    b: int
-    kind: int
-    measured: onp.ndarray
-    """``(8,)`` fused ``Z_ab``."""
-    sqrt_info: onp.ndarray
-    """``(7, 7)``."""
-    p_ids: onp.ndarray
-    """``(M,)`` stream ids of the pair frames in room ``a``."""
-    q_ids: onp.ndarray
-    """``(M,)`` stream ids in room ``b``."""
-    T_pq: onp.ndarray
-    """``(M, 8)`` the model's pair poses (before the scale ratio is applied)."""
-    pair_valid: onp.ndarray
-    """``(M,)`` bool."""
-    inliers: int = 0
-    note: str = ""
-    """Why a weak edge was used, if it was."""
-    live: bool = True
-
-    def __repr__(self) -> str:
-        return (f"EdgeRecord({self.a}->{self.b}, {self.kind_name}, live={self.live}, "
-                f"pairs={self.pair_valid.size}, inliers={self.inliers})")
-
-    @property
-    def kind_name(self) -> str:
-        return {EdgeKind.TRANSITION: "transition", EdgeKind.LOOP_CLOSURE: "loop_closure"}.get(
-            self.kind, "odometry"
-        )
-
-
-@dataclasses.dataclass
-class Timing:
-    """Seconds spent, split into front-end model calls and everything else."""
-
-    total: float = 0.0
-    front_end: float = 0.0
-    optimizer: float = 0.0
-    frames: int = 0
-
-    @property
-    def mapper(self) -> float:
-        """Mapper time excluding front-end model calls."""
-        return self.total - self.front_end
-
-    def frames_per_second(self) -> float:
-        return self.frames / self.mapper if self.mapper > 0 else float("inf")
-
-
-class FrameLog:
-    """Per-frame record (grows by doubling): id, time, score, confidence, trigger, room."""
-
-    _FIELDS = (
-        ("frame_id", onp.int64),
-        ("timestamp", onp.float64),
-        ("score", onp.float64),
-        ("confidence", onp.float64),
-        ("trigger", bool),
-        ("segment", onp.int64),
-    )
-
-    def __init__(self) -> None:
-        self._n = 0
-        self._data = {name: onp.zeros(256, dt) for name, dt in self._FIELDS}
-
-    def __len__(self) -> int:
-        return self._n
-
-    def append(self, **values: object) -> None:
-        if self._n == next(iter(self._data.values())).shape[0]:
-            for name in self._data:
-                old = self._data[name]
-                new = onp.zeros(old.shape[0] * 2, old.dtype)
-                new[: self._n] = old[: self._n]
-                self._data[name] = new
-        for name, value in values.items():
-            self._data[name][self._n] = value
-        self._n += 1
-
-    def __getitem__(self, name: str) -> onp.ndarray:
-        return self._data[name][: self._n]
-
-    def as_dict(self) -> Dict[str, onp.ndarray]:
-        return {name: self[name].copy() for name, _ in self._FIELDS}
-
-
-def compose_params(a: onp.ndarray, b: onp.ndarray) -> onp.ndarray:
-    """Sim3 parameters of ``a @ b`` (either may carry a leading batch axis), on the host:
-    the Hamilton product of the wxyz quaternions (as jaxlie's, no sign change),
-    ``t = s_a R_a t_b + t_a`` and the log-scales added; numpy, so no per-shape compile."""
-    a = onp.asarray(a, onp.float64)
-    b = onp.asarray(b, onp.float64)
-    a, b = onp.broadcast_arrays(a, b)
-    w1, x1, y1, z1 = onp.moveaxis(a[..., :4], -1, 0)
-    w2, x2, y2, z2 = onp.moveaxis(b[..., :4], -1, 0)
-    q = onp.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                   w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], axis=-1)
-    rot = quat_wxyz_to_matrix(a[..., :4])
-    t = onp.exp(a[..., 7:8]) * onp.einsum("...ij,...j->...i", rot, b[..., 4:7]) + a[..., 4:7]
-    return onp.concatenate([q, t, a[..., 7:8] + b[..., 7:8]], axis=-1)
-
-
 @dataclasses.dataclass
 class MapResult:
-    """The mapper's output: graph, rooms, edges, per-frame log and timings."""
+    """The map (its scene graph and frame store), the per-frame log and the diagnostics."""
 
     config: MapperConfig
-    graph: RoomPoseGraph
-    rooms: List[RoomRecord]
-    edges: List[EdgeRecord]
+    scene_graph: SceneGraph
+    """The map: live rooms as Sim(3) nodes with their transition and loop-closure edges,
+    failed rooms as failed nodes on weak leaf edges, each room's frame range, cloud and
+    objects (room frames), in capacity buckets."""
+    labels: LabelTable
+    """Label strings of :attr:`scene_graph`'s object label ids."""
+    frames: List[RoomFrames]
+    """The frame store: per room, what the scene graph does not hold (stream ids,
+    camera-to-room poses, colours, area labels, features, provenance)."""
+    pairs: List[EdgePairs]
+    """Per edge ever added: its frame pairs and scene-graph slot."""
     log: Dict[str, onp.ndarray]
     timing: Timing
     optimizer_log: List[Dict[str, float]]
-    object_feature_dim: int = 0
     merge_rejections: List[Tuple[int, int, str]] = dataclasses.field(default_factory=list)
     """``(old room, new room, reason)`` of every loop-closure candidate that verification rejected."""
     saved_up: Optional[onp.ndarray] = dataclasses.field(default=None, repr=False)
@@ -223,51 +65,62 @@ class MapResult:
                 f"{len(self.live_edges())} live edges, {len(self.log.get('frame_id', ()))} frames, "
                 f"mode={self.config.mode!r})")
 
-    # --- the scene graph pytree --------------------------------------------------------
+    @classmethod
+    def from_records(cls, config: MapperConfig, graph: RoomPoseGraph, rooms: Sequence[RoomRecord],
+                     log: Optional[Dict[str, onp.ndarray]] = None, timing: Optional[Timing] = None
+                     ) -> "MapResult":
+        """A map of live rooms given as records on ``graph``'s nodes (no edges; for tests
+        and hand-made maps): the scene graph is built through the mapper's transitions."""
+        from ..scene_graph import scene_graph_from_rooms
+        from .transitions import MapState, room_objects_set, _room_points, _set_frames
+
+        state = MapState(scene=scene_graph_from_rooms(graph, 0), hysteresis=None, exit_confidence=None,
+                         exit_armed=None)
+        labels, frames = LabelTable(), []
+        for r in rooms:
+            sg = _set_frames(state.scene, [r.node], [int(r.segment[0])], [int(r.segment[1]) + 1])
+            state = dataclasses.replace(state, scene=_room_points(sg, r.node, onp.asarray(r.points)))
+            state, slots = room_objects_set(state, r.node, r.objects, labels)
+            frames.append(RoomFrames(
+                id=r.id, frame_ids=r.frame_ids, segment=tuple(r.segment), node=r.node, local_poses=r.local_poses,
+                colors=r.colors, areas=r.areas, features=r.features, images=r.images,
+                boundary_depth=dict(r.boundary_depth), object_slots=slots, object_extents=r.objects.extents,
+                object_num_frames=r.objects.num_frames, object_track_ids=r.objects.track_ids, closed=r.closed))
+        return cls(config=config, scene_graph=state.scene, labels=labels, frames=frames, pairs=[],
+                   log=log or {}, timing=timing or Timing(), optimizer_log=[])
+
+    # --- records read off the scene graph ------------------------------------------------
     @property
-    def scene_graph(self) -> "SceneGraph":
-        """The map as a :class:`~lexisg_jax.scene_graph.SceneGraph`: the room pose graph
-        (live rooms as Sim(3) nodes, their edges), each room's frame range and cloud and
-        its objects, room frames, capacity buckets (:func:`~lexisg_jax.mapper.map_state.map_scene_graph`).
-        Built from the records on first use and cached until the rooms or poses change;
-        object label strings are in :attr:`labels`."""
-        return self._scene()[0]
+    def graph(self) -> RoomPoseGraph:
+        """The room pose graph of the live rooms (the scene graph's rooms without the failed
+        nodes and their leaf edges): what the optimiser solves."""
+        if "_graph" not in self.__dict__:
+            from .transitions import live_graph
+
+            self.__dict__["_graph"] = live_graph(self.scene_graph)
+        return self.__dict__["_graph"]
 
     @property
-    def labels(self) -> "LabelTable":
-        """Label strings of :attr:`scene_graph`'s object label ids."""
-        return self._scene()[1]
+    def rooms(self) -> List[RoomRecord]:
+        """Every room in creation order (live, failed, merged), read off the scene graph."""
+        if "_rooms" not in self.__dict__:
+            from .record_views import room_records
 
-    def _scene(self) -> Tuple["SceneGraph", "LabelTable"]:
-        return self._cached_scene()[0]
+            self.__dict__["_rooms"] = room_records(self.scene_graph, self.labels, self.frames)
+        return self.__dict__["_rooms"]
 
-    def _cached_scene(self):
-        """``((scene graph, labels), world views)``, rebuilt when a live room, its cloud or
-        objects (compared by identity) or the graph change."""
-        from ..scene_graph import object_points_world, room_points_world
-        from .map_state import map_scene_graph
+    @property
+    def edges(self) -> List[EdgeRecord]:
+        """Every edge ever added (live and superseded), read off the scene graph."""
+        if "_edges" not in self.__dict__:
+            from .record_views import edge_records
 
-        live = self.live_rooms()
-        key = (tuple(r.id for r in live), tuple(r.id for r in self.failed_rooms()),
-               onp.asarray(self.graph.poses.wxyz_xyz_logs).tobytes(),
-               onp.asarray(self.graph.edges.valid).tobytes(), self.object_feature_dim)
-        parts = tuple((r.points, r.objects) for r in live)
-        cached = self.__dict__.get("_scene_graph")
-        if (cached is None or cached[0] != key or len(cached[1]) != len(parts)
-                or any(x is not y for p, q in zip(cached[1], parts) for x, y in zip(p, q))):
-            sg, labels = map_scene_graph(self)
-            pts, owner = room_points_world(sg)
-            opts, oowner = object_points_world(sg)
-            mask, parent = onp.asarray(sg.objects.mask), onp.asarray(sg.objects.room)
-            index = {}
-            for r in live:
-                for k, i in enumerate(onp.flatnonzero(mask & (parent == r.node)).tolist()):
-                    index[(r.node, k)] = i
-            world = (onp.asarray(pts, onp.float64), onp.asarray(owner), onp.asarray(opts, onp.float64),
-                     onp.asarray(oowner), index)
-            cached = (key, parts, (sg, labels), world)
-            self.__dict__["_scene_graph"] = cached
-        return cached[2], cached[3]
+            self.__dict__["_edges"] = edge_records(self.scene_graph, self.pairs)
+        return self.__dict__["_edges"]
+
+    @property
+    def object_feature_dim(self) -> int:
+        return int(self.scene_graph.objects.feature.shape[1])
 
     def keyframe_rows(self, capacity: Optional[int] = None) -> Tuple[onp.ndarray, "MapKeyframes"]:
         """``(stream ids, keyframes)`` as a pytree of ``(node, camera-to-room pose)`` rows
@@ -278,23 +131,28 @@ class MapResult:
 
         return map_keyframes(self, capacity)
 
+    def _world(self):
+        """``(room points, room owner, object points, object owner)`` in the world frame."""
+        if "_world_views" not in self.__dict__:
+            pts, owner = room_points_world(self.scene_graph)
+            opts, oowner = object_points_world(self.scene_graph)
+            self.__dict__["_world_views"] = (onp.asarray(pts, onp.float64), onp.asarray(owner),
+                                             onp.asarray(opts, onp.float64), onp.asarray(oowner))
+        return self.__dict__["_world_views"]
+
     # --- gravity ---------------------------------------------------------------------
     def gravity(self) -> Optional[MapUp]:
         """The up estimate of every live room and of the map (:mod:`lexisg_jax.rooms.gravity`),
         computed from the current room poses on first use and cached."""
-        key = (tuple(r.id for r in self.live_rooms()), onp.asarray(self.graph.poses.wxyz_xyz_logs).tobytes())
-        cached = self.__dict__.get("_gravity")
-        if cached is not None and cached[0] == key:
-            return cached[1]
-        ups, rots = {}, {}
-        for room in self.live_rooms():
-            est = estimate_room_up(room.points, room.local_poses)
-            if est is not None:
-                ups[room.id] = est
-                rots[room.id] = quat_wxyz_to_matrix(self.room_pose(room)[:4])
-        value = estimate_map_up(ups, rots)
-        self.__dict__["_gravity"] = (key, value)
-        return value
+        if "_gravity" not in self.__dict__:
+            ups, rots = {}, {}
+            for room in self.live_rooms():
+                est = estimate_room_up(room.points, room.local_poses)
+                if est is not None:
+                    ups[room.id] = est
+                    rots[room.id] = quat_wxyz_to_matrix(self.room_pose(room)[:4])
+            self.__dict__["_gravity"] = estimate_map_up(ups, rots)
+        return self.__dict__["_gravity"]
 
     @property
     def up(self) -> Optional[onp.ndarray]:
@@ -313,7 +171,7 @@ class MapResult:
 
     def room_pose(self, room: RoomRecord) -> onp.ndarray:
         """``(8,)`` world-from-room Sim3 parameters of a live room."""
-        return onp.asarray(self.graph.poses.wxyz_xyz_logs)[room.node]
+        return onp.asarray(self.scene_graph.rooms.poses.wxyz_xyz_logs)[room.node]
 
     def live_edges(self) -> List[EdgeRecord]:
         return [e for e in self.edges if e.live]
@@ -342,13 +200,13 @@ class MapResult:
 
     def room_points_world(self, room: RoomRecord) -> onp.ndarray:
         """``(P, 3)`` a live room's cloud in the world frame (from :attr:`scene_graph`)."""
-        pts, owner = self._cached_scene()[1][:2]
+        pts, owner = self._world()[:2]
         return pts[owner == room.node]
 
     def object_points_world(self, room: RoomRecord, k: int) -> onp.ndarray:
         """``(P, 3)`` object ``k`` of a live room in the world frame (from :attr:`scene_graph`)."""
-        _, _, pts, owner, index = self._cached_scene()[1]
-        return pts[owner == index[(room.node, k)]]
+        _, _, pts, owner = self._world()
+        return pts[owner == int(self.frames[room.id].object_slots[k])]
 
     def object_pose_world(self, room: RoomRecord, k: int) -> onp.ndarray:
         return compose_params(self.room_pose(room), room.objects.poses[k])
@@ -388,4 +246,3 @@ class MapResult:
             seen.add(room.id)
             room = self.rooms[room.merged_into]
         return room.id if room.live else -1
-

@@ -1,10 +1,17 @@
-"""The streaming LEXI-SG mapper (paper Fig. 2): the one object that holds mapper state.
+"""The streaming LEXI-SG mapper (paper Fig. 2): a thin driver over the map's pure transitions.
+
+The map is one pytree, :class:`~lexisg_jax.mapper.transitions.MapState` (the
+:class:`~lexisg_jax.scene_graph.SceneGraph`, the hysteresis state, the loop-closure
+database, counters); every event below is one transition ``state = step(state, event)``
+of :mod:`lexisg_jax.mapper.transitions`. The driver holds the state, the host-side frame
+store beside it (:mod:`lexisg_jax.mapper.store`) and the front end, whose calls (the
+reconstruction, pair poses, masks) are the impure steps at the boundary.
 
 Per frame (:meth:`StreamingMapper.add_frame`): the cue encoder embeds the image, the
 frame is scored against the transition / interior prompts
 (:func:`lexisg_jax.rooms.cues.cue_scores`) and the hysteresis detector advances by one step
 (:func:`lexisg_jax.rooms.hysteresis.hysteresis_step`, the streaming form of the scan; one
-jitted call does both). On a trigger the open segment is finalised:
+jitted call does both: :func:`~lexisg_jax.mapper.transitions.frame_cue`). On a trigger the open segment is finalised:
 
 1. **Batch** (III.C): the segment's frames are subsampled to ``max_batch`` with
    :func:`lexisg_jax.rooms.batches.subsample_segment` (overlap frames at both ends kept);
@@ -13,17 +20,9 @@ jitted call does both). On a trigger the open segment is finalised:
    An exception or a non-finite result marks the room *failed* with the reason; the
    run goes on: the next room is bridged to the last good one by an edge whose
    uncertainty is what the failure leaves known (:mod:`lexisg_jax.mapper.bridge`).
-3. **Transition edge** (III.D, eq. 2): pairs ``(p, q)`` of the last ``pair_frames``
-   batch frames of the previous room and the first ``pair_frames`` of this one;
-   ``T_pq`` from ``relative_pose`` (a pair of one and the same stream frame, an
-   overlap frame, is the identity without a model call), fused robustly
-   (:func:`lexisg_jax.rooms.transition_edges.estimate_transition_edge`).
-   *Scale*: a pair model carries no room scale (two images cannot say in which units
-   each room was reconstructed), so the log-scale of every ``T_pq`` is set to the
-   ratio of the two rooms' units, measured on the frames both batches share (the
-   overlap frames): the median over pixels of ``depth_i / depth_j``. Without shared
-   frames (a bridge over a failed room) the model's own scale is kept.
-   The new node's initial pose is the previous room's pose composed with the edge.
+3. **Transition edge** (III.D, eq. 2) from boundary frame pairs, with the rooms' unit
+   ratio from the depth of shared frames (:mod:`lexisg_jax.mapper.edge_estimation`);
+   the new node's initial pose is the previous room's pose composed with the edge.
 4. **Loop closure** (III.E, rooms mode): the room's image features go into the padded
    :class:`~lexisg_jax.rooms.loop_closure.RoomDatabase` and one jitted
    :func:`~lexisg_jax.rooms.loop_closure.detect_loop_closure` finds the stored room with more
@@ -36,7 +35,7 @@ jitted call does both). On a trigger the open segment is finalised:
    are listed in ``StreamingMapper.merge_rejections`` and ``MapResult.merge_rejections``.
 5. **Objects** (III.F) for the finalised room (:mod:`lexisg_jax.mapper.objects`).
 6. **Global optimisation** (III.G) of the room pose graph after each room and at the
-   end (:func:`lexisg_jax.optim.optimize`).
+   end (:mod:`lexisg_jax.mapper.solve`).
 7. **Object fusion** at the end, after the final optimisation: same-label objects that
    overlap in 3D, seen from several rooms or visits, become one object in the room
    that contains it (:mod:`lexisg_jax.mapper.object_fusion`).
@@ -44,8 +43,8 @@ jitted call does both). On a trigger the open segment is finalised:
 Memory: the open segment keeps at most ``buffer_factor * max_batch`` images (older
 middle frames are thinned by half when that is exceeded); finalised rooms keep their
 batch images and features (they are part of the map: merges need them). Everything
-else per frame is a few numbers in the :class:`~lexisg_jax.mapper.state.FrameLog`.
-Records hold numpy copies of model and kernel outputs (:func:`_host`), never views of
+else per frame is a few numbers in the :class:`~lexisg_jax.mapper.records.FrameLog`.
+The frame store holds numpy copies of model and kernel outputs (:func:`~lexisg_jax.mapper.store.host`), never views of
 ``jax.Array`` buffers, so no device buffer outlives the call that produced it, and
 every array reaching a jitted function has a fixed (padded) shape, so once every path
 has run (rooms, edges, merges, objects) more rooms compile nothing
@@ -56,145 +55,47 @@ from __future__ import annotations
 
 import time
 from contextlib import contextmanager
-from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple
+from typing import Any, Iterator, List, Optional, Sequence, Tuple
 
 import jax
-import jax_dataclasses as jdc
 import numpy as onp
 from jax import numpy as jnp
 
-from ..rooms.cues import CuePrompts, cue_scores, encode_cue_prompts
 from ..errors import LexisgError, field_error
-from ..graph import EdgeKind, RoomPoseGraph, add_edge, add_room, capacity_bucket, empty_room_graph, reserve
-from ..rooms.loop_closure import (
-    LoopClosureParams,
-    RoomDatabase,
-    database_add,
-    detect_loop_closure,
-    empty_room_database,
-)
-from ..rooms.loop_merge import NEW_ROOM, MergeResult, merge_loop_closure
-from ..rooms.hysteresis import HysteresisState, hysteresis_params, hysteresis_step, initial_hysteresis_state
-from ..rooms.open_plan import split_open_plan
-from ..optim import OptimizerConfig, optimize
-from ..protocols import (
-    CueEncoder,
-    ObjectSegmenter,
-    PairEstimate,
-    Reconstructor,
-    RoomReconstruction,
-)
+from ..graph import EdgeKind, RoomPoseGraph
+from ..optim import OptimizerConfig
+from ..protocols import CueEncoder, ObjectSegmenter, Reconstructor, RoomReconstruction
 from ..rooms.batches import subsample_segment
+from ..rooms.cues import encode_cue_prompts
 from ..rooms.edges import IDENTITY_PARAMS as _IDENTITY
-from ..rooms.edges import fuse_stored_pairs, scale_ratio
-from ..sim3 import Sim3
+from ..rooms.hysteresis import hysteresis_params, initial_hysteresis_state
+from ..rooms.loop_closure import LoopClosureParams, detect_loop_closure
+from ..rooms.loop_merge import MergeResult, merge_loop_closure
 from ..rooms.transition_edges import EdgeFusionParams
-from .bridge import motion_prior, release_scale, unit_ratio_sigma
+from ..scene_graph import LabelTable
 from .config import MapperConfig
+from .edge_estimation import EdgeEstimator
 from .object_fusion import fuse_map_objects
-from .objects import empty_room_objects, lift_objects, voxel_downsample
-from .registered import registered_frames, registered_subset
-from .state import EdgeRecord, FrameLog, MapResult, RoomRecord, RoomStatus, Timing, compose_params
+from .objects import RoomObjects, empty_room_objects, lift_objects
+from .records import FrameLog, Timing, compose_params
+from .loop_step import loop_candidate, merge_applied
+from .room_batch import failure_host, reconstruct_batch, room_data
+from .solve import optimise_map
+from .state import MapResult
+from .store import EdgePairs, RoomFrames, Segment, as_uint8, host
+from .transitions import (
+    CueParams, MapState, edge_added, failed_room_attached, features_stored, frame_cue, initial_map_state,
+    labels_compacted,
+    live_graph, room_added, room_failed, room_objects_set, segment_closed,
+)
 
 __all__ = ["StreamingMapper"]
-
-@jax.jit
-def _cue_step(
-    state: HysteresisState, exit_state: Any, features: jax.Array, prompts: CuePrompts, params: Any,
-    temperature: jax.Array, exit_persistence: jax.Array,
-) -> Tuple[HysteresisState, Any, jax.Array, jax.Array, jax.Array, jax.Array]:
-    """Score one frame, advance the entry hysteresis and the exit detector.
-
-    Returns ``(state, exit_state, trigger, exit_trigger, score, confidence)``.
-
-    *Entry* (the paper's rule, :func:`lexisg_jax.rooms.hysteresis.hysteresis_step`): a
-    sustained transition cue ends the room. *Exit* (``exit_state = (confidence,
-    armed)``): armed only by an entry trigger, it counts frames below the threshold
-    and fires after ``exit_persistence`` of them, so the stretch of sustained cue
-    itself (a corridor, a long doorway passage) becomes its own segment. If that
-    stretch (the segment without the ``exit_persistence`` quiet frames) is shorter
-    than ``min_room_length`` the exit is cancelled (the frames join the next room). Either trigger starts a new room (both counters reset).
-    """
-    s = cue_scores(features, prompts, temperature)
-    score = s.score[0]
-    new, trig = hysteresis_step(state, score, params)
-    e_conf, e_armed = exit_state
-    below = score <= params.threshold
-    e_conf = jnp.where(e_armed, jnp.where(below, e_conf + 1.0, 0.0), 0.0)
-    e_ready = e_armed & (e_conf >= exit_persistence)
-    stretch = new.room_length - exit_persistence  # frames of the cue stretch itself
-    e_trig = e_ready & (stretch >= params.min_room_length) & ~trig
-    e_armed = (e_armed & ~e_ready) | trig
-    e_conf = jnp.where(e_ready | trig, 0.0, e_conf)
-    new = jdc.replace(
-        new,
-        room_length=jnp.where(e_trig, 0, new.room_length).astype(new.room_length.dtype),
-        confidence=jnp.where(e_trig, jnp.zeros_like(new.confidence), new.confidence),
-    )
-    conf = jnp.where(trig, params.persistence, new.confidence)
-    return new, (e_conf, e_armed), trig, e_trig, score, conf
-
 
 _subsample = jax.jit(subsample_segment, static_argnames=("max_size",))
 
 
-class _Segment:
-    """The open segment: buffered frames with their images and features."""
-
-    def __init__(self, start_id: Optional[int] = None) -> None:
-        self.ids: List[int] = []
-        self.images: List[onp.ndarray] = []
-        self.features: List[Optional[onp.ndarray]] = []
-        self.head = 0  # leading overlap frames inherited from the previous segment
-        self.new = 0  # stream frames added since (not inherited)
-        self.thinned = False
-
-    def __len__(self) -> int:
-        return len(self.ids)
-
-    def append(self, fid: int, image: onp.ndarray, feature: Optional[onp.ndarray]) -> None:
-        self.ids.append(fid)
-        self.images.append(image)
-        self.features.append(feature)
-        self.new += 1
-
-    def thin(self, keep_tail: int) -> None:
-        """Drop every other middle frame (keep the head and the last ``keep_tail``)."""
-        h = max(self.head, 1)
-        n = len(self.ids)
-        middle = list(range(h, n - keep_tail))
-        keep = list(range(h)) + middle[::2] + list(range(n - keep_tail, n))
-        for name in ("ids", "images", "features"):
-            seq = getattr(self, name)
-            setattr(self, name, [seq[k] for k in keep])
-        self.thinned = True
-
-
-def _as_uint8(image: Any, field: str) -> onp.ndarray:
-    img = onp.asarray(image)
-    if img.ndim != 3 or img.shape[-1] != 3:
-        raise field_error(field, None, f"shape {img.shape}, expected (H, W, 3)")
-    if img.dtype == onp.uint8:
-        return img
-    if not onp.issubdtype(img.dtype, onp.floating):
-        raise field_error(field, None, f"dtype {img.dtype}, expected uint8 or float in [0, 1]")
-    if not onp.isfinite(img).all() or img.min() < 0 or img.max() > 1:
-        raise field_error(field, None, "float image must be finite and in [0, 1]")
-    return onp.rint(img * 255.0).astype(onp.uint8)
-
-
-def _host(x: Any, dtype: Any = None) -> onp.ndarray:
-    """A numpy copy that owns its memory.
-
-    ``onp.asarray`` of a CPU ``jax.Array`` is a zero-copy view that keeps the whole
-    device buffer (and its runtime bookkeeping) alive for as long as the view lives;
-    records kept in the map must not pin buffers, or memory grows with every record.
-    """
-    return onp.array(x, dtype=dtype, copy=True)
-
-
 class StreamingMapper:
-    """LEXI-SG, one frame at a time. All mapper state lives in this object.
+    """LEXI-SG, one frame at a time: the driver that holds the map's state.
 
     Parameters
     ----------
@@ -240,48 +141,41 @@ class StreamingMapper:
         self.cue_encoder = cue_encoder
         self.segmenter = segmenter
         self.timing = Timing()
-        self._prompts: Optional[CuePrompts] = None
+        hparams = hysteresis_params(threshold=config.threshold, persistence=config.persistence,
+                                    min_room_length=config.min_room_length, decay=config.decay,
+                                    release=config.release)
+        self._cue: Optional[CueParams] = None
         if cue_encoder is not None:
             with self._front_end():
-                self._prompts = encode_cue_prompts(
-                    cue_encoder, config.transition_prompts, config.interior_prompts
-                )
-        self._hparams = hysteresis_params(
-            threshold=config.threshold,
-            persistence=config.persistence,
-            min_room_length=config.min_room_length,
-            decay=config.decay,
-            release=config.release,
-        )
-        self._hstate = initial_hysteresis_state(self._hparams)
-        self._exit_state = (jnp.zeros(()), jnp.zeros((), bool))
-        self._exit_persistence = jnp.asarray(
-            float(config.exit_persistence) if config.exit_trigger else float("inf"))
-        self._temperature = jnp.asarray(config.temperature)
-        self._fusion = EdgeFusionParams(min_inliers=2)
-        self.graph: RoomPoseGraph = empty_room_graph(config.node_capacity, 2 * config.node_capacity)
-        self.rooms: List[RoomRecord] = []
-        self.edges: List[EdgeRecord] = []
+                prompts = encode_cue_prompts(cue_encoder, config.transition_prompts, config.interior_prompts)
+            self._cue = CueParams(
+                prompts=prompts, hysteresis=hparams, temperature=jnp.asarray(config.temperature),
+                exit_persistence=jnp.asarray(
+                    float(config.exit_persistence) if config.exit_trigger else float("inf")))
+        self.state: MapState = initial_map_state(initial_hysteresis_state(hparams), config.node_capacity)
+        """The map (:mod:`lexisg_jax.mapper.transitions`)."""
+        self.store: List[RoomFrames] = []
+        """The frame store beside the state, one entry per room (:mod:`lexisg_jax.mapper.store`)."""
+        self.pairs: List[EdgePairs] = []
+        self.labels = LabelTable()
         self.log = FrameLog()
-        self.optimizer_log: List[Dict[str, float]] = []
-        self._segment = _Segment()
-        self._segment_index = 0
-        self._prev_live: Optional[int] = None  # room record the next room attaches to
-        self._gap = False  # a failed room lies between _prev_live and the next room
-        self._last_id = -1
-        self._finished = False
-        self._feature_dim = 0
-        self._merge_recon: Optional[RoomReconstruction] = None
+        self.optimizer_log: List[dict] = []
         self.merge_rejections: List[Tuple[int, int, str]] = []
         """(old room, new room, reason) of every proposed merge that verification rejected."""
-        self._database: Optional[RoomDatabase] = None  # loop-closure features of the live rooms
+        fusion = EdgeFusionParams(min_inliers=2)
+        self._edges = EdgeEstimator(reconstructor, config, fusion, self._front_end)
+        self._segment = Segment()
+        self._prev_live: Optional[int] = None  # room the next room attaches to
+        self._gap = False  # a failed room lies between _prev_live and the next room
+        self._pending_failed: List[int] = []  # rooms that failed before any room was live
+        self._last_id = -1
+        self._finished = False
         self._detect = jax.jit(detect_loop_closure)
         self._loop_params = LoopClosureParams(
             tau_s=config.tau_s, tau_r=config.tau_r, max_batch=2 * config.max_batch,
-            keep_boundary=max(config.overlap, config.pair_frames), max_pairs=self._max_pairs(),
+            keep_boundary=max(config.overlap, config.pair_frames), max_pairs=self._edges.max_pairs(),
             max_rotation=config.merge_max_rotation, max_scale_spread=config.merge_max_scale_spread,
-            min_overlap=config.merge_min_overlap, fusion=self._fusion)
-        self._solved_edges = 0  # edges covered by the last optimisation
+            min_overlap=config.merge_min_overlap, fusion=fusion)
 
     # --- timing helpers ------------------------------------------------------------
     @contextmanager
@@ -299,6 +193,38 @@ class StreamingMapper:
             yield
         finally:
             self.timing.total += time.perf_counter() - t0
+
+    # --- views of the state ---------------------------------------------------------
+    @property
+    def graph(self) -> RoomPoseGraph:
+        """The live rooms' pose graph (:func:`~lexisg_jax.mapper.transitions.live_graph`)."""
+        return live_graph(self.state.scene)
+
+    @property
+    def rooms(self):
+        """Room records read off the state (:attr:`MapResult.rooms`)."""
+        return self.result().rooms
+
+    @property
+    def edges(self):
+        """Edge records read off the state (:attr:`MapResult.edges`)."""
+        return self.result().edges
+
+    def live_room_count(self) -> int:
+        sg = self.state.scene
+        return int((onp.asarray(sg.rooms.node_mask) & ~onp.asarray(sg.room_attrs.failed)).sum())
+
+    def _live(self, frames: RoomFrames) -> bool:
+        sg = self.state.scene
+        n = frames.node
+        return (frames.merged_into < 0 and n >= 0 and bool(onp.asarray(sg.rooms.node_mask)[n])
+                and not bool(onp.asarray(sg.room_attrs.failed)[n]))
+
+    def _live_store(self) -> List[RoomFrames]:
+        return [f for f in self.store if self._live(f)]
+
+    def room_pose(self, frames: Any) -> onp.ndarray:
+        return onp.asarray(self.state.scene.rooms.poses.wxyz_xyz_logs)[frames.node]
 
     # --- streaming API ------------------------------------------------------------------
     def add_frame(
@@ -320,44 +246,35 @@ class StreamingMapper:
             fid = self._last_id + 1 if frame_id is None else int(frame_id)
             if fid <= self._last_id:
                 raise field_error("frame_id", None, f"{fid} does not increase (last {self._last_id})")
-            img = _as_uint8(image, "image")
+            img = as_uint8(image, "image")
             feat = None
             if features is not None:
-                feat = _host(features, onp.float64).reshape(-1)
+                feat = host(features, onp.float64).reshape(-1)
             elif self.cue_encoder is not None:
                 with self._front_end():
-                    feat = _host(self.cue_encoder.encode_images(img[None]), onp.float64).reshape(-1)
+                    feat = host(self.cue_encoder.encode_images(img[None]), onp.float64).reshape(-1)
             self._last_id = fid
             return self._step(fid, img, feat, float(fid) if timestamp is None else float(timestamp))
 
     def _step(self, fid: int, img: onp.ndarray, feat: Optional[onp.ndarray], ts: float) -> bool:
         cfg = self.config
         seg = self._segment
-        score = onp.nan
-        conf = 0.0
-        trig = False
-        if feat is not None and self._prompts is not None:
-            if feat.shape[0] != self._prompts.dim:
-                raise field_error("features", None, f"dimension {feat.shape[0]}, prompts have {self._prompts.dim}")
-            self._feature_dim = feat.shape[0]
-            self._hstate, self._exit_state, t, te, s, c = _cue_step(
-                self._hstate, self._exit_state, jnp.asarray(feat[None]), self._prompts, self._hparams,
-                self._temperature, self._exit_persistence,
-            )
-            trig, score, conf = bool(t) or bool(te), float(s), float(c)
+        score, conf, trig = onp.nan, 0.0, False
+        if feat is not None and self._cue is not None:
+            if feat.shape[0] != self._cue.prompts.dim:
+                raise field_error("features", None, f"dimension {feat.shape[0]}, prompts have {self._cue.prompts.dim}")
+            self.state, trig, score, conf = frame_cue(self.state, feat, self._cue)
         seg.append(fid, img, feat)
         if cfg.mode == "sliding_window":
             trig = len(seg) >= cfg.window_size
         self.log.append(frame_id=fid, timestamp=ts, score=score, confidence=conf, trigger=trig,
-                        segment=self._segment_index)
+                        segment=self.state.segments)
         if not trig and len(seg) > cfg.buffer_factor * cfg.max_batch:
             seg.thin(keep_tail=max(cfg.overlap, cfg.pair_frames) + 1)
+        self.timing.frames += 1
         if trig:
             self._close_segment(closed=True)
-            self.timing.frames += 1
-            return True
-        self.timing.frames += 1
-        return False
+        return trig
 
     def add_frames(self, images: Any, frame_ids: Optional[Sequence[int]] = None,
                    timestamps: Optional[Sequence[float]] = None, chunk: int = 16) -> int:
@@ -392,28 +309,17 @@ class StreamingMapper:
                     self._close_segment(closed=False)
                 self._optimize(final=True)
                 self._fuse_objects()
+                self.state, self.labels = labels_compacted(self.state, self.labels)
                 self._finished = True
         return self.result()
 
     def result(self) -> MapResult:
         """The map as it stands (rooms finalised so far)."""
         return MapResult(
-            config=self.config,
-            graph=self.graph,
-            rooms=self.rooms,
-            edges=self.edges,
-            log=self.log.as_dict(),
-            timing=self.timing,
-            optimizer_log=self.optimizer_log,
-            object_feature_dim=self._object_dim(),
+            config=self.config, scene_graph=self.state.scene, labels=self.labels, frames=list(self.store),
+            pairs=list(self.pairs), log=self.log.as_dict(), timing=self.timing, optimizer_log=self.optimizer_log,
             merge_rejections=list(self.merge_rejections),
         )
-
-    def _object_dim(self) -> int:
-        for r in self.rooms:
-            if r.live and r.objects.features.shape[1]:
-                return int(r.objects.features.shape[1])
-        return 0
 
     # --- room finalisation ------------------------------------------------------------
     def _close_segment(self, closed: bool) -> None:
@@ -427,329 +333,150 @@ class StreamingMapper:
         else:
             frames, mask = _subsample(0, n - 1, head, max(out, 1), max_size=cfg.max_batch)
             pos = onp.asarray(frames)[onp.asarray(mask)]
-        ids = onp.asarray([seg.ids[k] for k in pos], onp.int64)
-        images = onp.stack([seg.images[k] for k in pos])
         feats = None
         if seg.features and seg.features[0] is not None:
             feats = onp.stack([seg.features[k] for k in pos])
-        record = RoomRecord(
-            id=len(self.rooms),
-            frame_ids=ids,
-            segment=(int(seg.ids[0]), int(seg.ids[-1])),
-            features=feats,
-            images=images,
-            closed=closed,
-        )
-        # Next segment inherits the last `out` frames.
-        nxt = _Segment()
-        if out:
-            nxt.ids = seg.ids[-out:]
-            nxt.images = seg.images[-out:]
-            nxt.features = seg.features[-out:]
-            nxt.head = out
-        self._segment = nxt
-        self._segment_index += 1
-        self._finalise_room(record)
+        room = RoomFrames(id=len(self.store), frame_ids=onp.asarray([seg.ids[k] for k in pos], onp.int64),
+                          segment=(int(seg.ids[0]), int(seg.ids[-1])), features=feats,
+                          images=onp.stack([seg.images[k] for k in pos]), closed=closed)
+        self._segment = seg.carry(out)  # the next segment inherits the last `out` frames
+        self.state = segment_closed(self.state)
+        self._finalise_room(room)
 
     def _reconstruct(self, images: onp.ndarray, ids: onp.ndarray, partial: bool = False
                      ) -> Tuple[Optional[RoomReconstruction], str]:
-        """The model's reconstruction of a batch, or ``(None, why)``. With ``partial``,
-        frames it left unregistered (non-finite pose) are dropped
-        (:mod:`lexisg_jax.mapper.registered`): the result then holds only the registered
-        frames, at least ``min_registered_frames`` of them."""
-        try:
-            with self._front_end():
-                recon = self.reconstructor.reconstruct(jnp.asarray(images), jnp.asarray(ids, jnp.int32))
-        except Exception as err:  # a model error is data, not a crash
-            return None, f"reconstructor raised {type(err).__name__}: {err}"
-        if not isinstance(recon, RoomReconstruction):
-            return None, f"reconstructor returned {type(recon).__name__}, not a RoomReconstruction"
-        if not onp.array_equal(onp.asarray(recon.frame_ids), ids):
-            return None, "reconstructor returned other frame_ids than it was given"
-        if partial and not recon.is_finite():
-            keep = registered_frames(recon)
-            need = self.config.min_registered_frames
-            if keep.sum() < need:
-                return None, (f"non-finite reconstruction: {int(keep.sum())} of {keep.size} frames registered "
-                              f"(finite pose), at least {need} needed")
-            if not keep.all():
-                recon = registered_subset(recon, keep)
-        if not recon.is_finite():
-            try:
-                recon.check_finite()
-            except LexisgError as err:
-                return None, f"non-finite reconstruction ({err})"
-        return recon, ""
+        """:func:`~lexisg_jax.mapper.room_batch.reconstruct_batch` with this mapper's front end."""
+        return reconstruct_batch(self.reconstructor, images, ids, self.config.min_registered_frames,
+                                 self._front_end, partial)
 
-    def _fill_record(self, record: RoomRecord, recon: RoomReconstruction) -> None:
-        cfg = self.config
-        record.local_poses = _host(recon.poses.wxyz_xyz_logs, onp.float64)
-        pts = _host(recon.points, onp.float64)
-        cols = _host(recon.point_colors, onp.float64)
-        if pts.shape[0] > cfg.max_room_points:
-            stride = int(onp.ceil(pts.shape[0] / cfg.max_room_points))
-            pts, cols = pts[::stride], cols[::stride]
-        if pts.shape[0]:
-            cent, inv = voxel_downsample(pts, cfg.room_voxel)
-            v = cent.shape[0]
-            csum = onp.stack([onp.bincount(inv, weights=cols[:, k], minlength=v) for k in range(3)], axis=1)
-            cols = csum / onp.bincount(inv, minlength=v)[:, None]
-            pts = cent
-        record.points, record.colors = pts, onp.clip(cols, 0.0, 1.0)
-        depth = onp.asarray(recon.depth)
-        nb = max(cfg.overlap, cfg.pair_frames)
-        f = depth.shape[0]
-        keep = set(range(min(nb, f))) | set(range(max(f - nb, 0), f))
-        record.boundary_depth = {int(record.frame_ids[k]): depth[k].astype(onp.float32) for k in sorted(keep)}
-        if cfg.open_plan_split and cfg.mode == "rooms":  # an open-plan batch spans two areas
-            split = split_open_plan(record.points, record.local_poses)
-            record.areas = split.labels if split.areas > 1 else None
-
-    def _finalise_room(self, record: RoomRecord) -> None:
-        self.rooms.append(record)
-        recon, reason = self._reconstruct(record.images, record.frame_ids, partial=True)
-        if recon is not None and recon.num_frames < record.frame_ids.size:
+    def _finalise_room(self, room: RoomFrames) -> None:
+        self.store.append(room)
+        recon, reason = self._reconstruct(room.images, room.frame_ids, partial=True)
+        if recon is not None and recon.num_frames < room.frame_ids.size:
             # Unregistered frames: no keyframe pose, no points, no pairs, no loop-closure features.
-            keep = onp.isin(record.frame_ids, onp.asarray(recon.frame_ids))
-            record.unregistered = record.frame_ids[~keep].copy()
-            record.frame_ids = record.frame_ids[keep].copy()
-            record.images = record.images[keep].copy()
-            if record.features is not None:
-                record.features = record.features[keep].copy()
+            keep = onp.isin(room.frame_ids, onp.asarray(recon.frame_ids))
+            room.unregistered = room.frame_ids[~keep].copy()
+            room.frame_ids = room.frame_ids[keep].copy()
+            room.images = room.images[keep].copy()
+            if room.features is not None:
+                room.features = room.features[keep].copy()
         if recon is None:
-            record.status = RoomStatus.FAILED
-            record.reason = reason
-            record.images = None
-            record.features = None
+            room.reason, room.images, room.features = reason, None, None
+            self._room_failed(room)
             if self._prev_live is not None:
                 self._gap = True
             return
-        self._fill_record(record, recon)
-        self.graph = reserve(self.graph, extra_nodes=2, extra_edges=4)
-        prev = self.rooms[self._prev_live] if self._prev_live is not None else None
+        points = room_data(self.config, room, recon)
+        frame_range = (int(room.segment[0]), int(room.segment[1]) + 1)
+        prev = self.store[self._prev_live] if self._prev_live is not None else None
         if prev is None:
-            self.graph, node = add_room(self.graph, Sim3(jnp.asarray(_IDENTITY)))
-            record.node = int(node)
+            self.state, room.node = room_added(self.state, _IDENTITY, frame_range, points)
+            for k in self._pending_failed:  # rooms that failed before this one hang on it
+                self._room_failed(self.store[k])
+            self._pending_failed = []
         else:
-            edge = self._estimate_edge(prev, record, recon_b=recon, kind=EdgeKind.TRANSITION,
-                                       bridge=self._gap)
-            pose = compose_params(self.room_pose(prev), edge.measured)
-            self.graph, node = add_room(self.graph, Sim3(jnp.asarray(pose)))
-            record.node = int(node)
-            self._add_edge_record(edge)
+            measured, sqrt_info, pairs = self._edges.estimate(prev, room, self._gap, self._unit_ratios())
+            pose = compose_params(self.room_pose(prev), measured)
+            self.state, room.node = room_added(self.state, pose, frame_range, points)
+            self.state, pairs.slot = edge_added(self.state, prev.node, room.node, measured, sqrt_info,
+                                                EdgeKind.TRANSITION)
+            self.pairs.append(pairs)
         self._gap = False
-        self._prev_live = record.id
-        target = record
-        if self.config.loop_closure and self.config.mode == "rooms" and self._store_features(record):
-            merged = self._try_loop_closure(record)
+        self._prev_live = room.id
+        target = room
+        if self.config.loop_closure and self.config.mode == "rooms" and self._store_features(room):
+            merged = self._try_loop_closure(room)
             if merged is not None:
-                target = merged
-                recon = self._merge_recon  # objects are lifted from the merged reconstruction
-                self._merge_recon = None
+                target, recon = merged  # objects are lifted from the merged reconstruction
         self._lift(target, recon)
         if self.config.optimize_every_room:
             self._optimize(final=False)
 
-    # --- edges -----------------------------------------------------------------------
-    def room_pose(self, record: RoomRecord) -> onp.ndarray:
-        return onp.asarray(self.graph.poses.wxyz_xyz_logs)[record.node]
+    # --- failed rooms -------------------------------------------------------------------
+    def _room_failed(self, room: RoomFrames) -> None:
+        found = failure_host(self._live_store(), int(room.segment[0]))
+        if found is None:
+            self._pending_failed.append(room.id)
+            return
+        frame_range = (int(room.segment[0]), int(room.segment[1]) + 1)
+        self.state, room.node = room_failed(self.state, frame_range, found[0].node, found[1],
+                                            self.config.gap_sigma)
 
-    def _pairs(self, a: RoomRecord, b: RoomRecord) -> Tuple[onp.ndarray, onp.ndarray]:
-        """Stream ids of the boundary pairs: last frames of ``a`` x first frames of ``b``."""
-        k = self.config.pair_frames
-        pa = a.frame_ids[-min(k, a.frame_ids.size):]
-        qb = b.frame_ids[: min(k, b.frame_ids.size)]
-        pp, qq = onp.meshgrid(pa, qb, indexing="ij")
-        return pp.ravel(), qq.ravel()
+    def _reattach_failed(self) -> None:
+        """Failed nodes whose host a merge replaced hang on the room now nearest them."""
+        sg = self.state.scene
+        e = sg.rooms.edges
+        touched = set(onp.asarray(e.j)[onp.asarray(e.valid)].tolist())
+        for room in self.store:
+            if room.merged_into < 0 and room.node >= 0 and bool(onp.asarray(sg.room_attrs.failed)[room.node]) \
+                    and room.node not in touched:
+                host_room, local = failure_host(self._live_store(), int(room.segment[0]))
+                self.state = failed_room_attached(self.state, room.node, host_room.node, local,
+                                                  self.config.gap_sigma)
 
-    def _model_pairs(self, a: RoomRecord, b: RoomRecord, p_ids: onp.ndarray, q_ids: onp.ndarray
-                     ) -> Tuple[onp.ndarray, onp.ndarray, str]:
-        """``T_pq`` parameters (M, 8) and validity for pairs of stream ids."""
-        m = p_ids.size
-        t_pq = onp.tile(_IDENTITY, (m, 1))
-        valid = onp.ones(m, bool)
-        ask = onp.flatnonzero(p_ids != q_ids)  # same image: identity, no model call
-        note = ""
-        if ask.size:
-            ia = {int(f): k for k, f in enumerate(a.frame_ids)}
-            ib = {int(f): k for k, f in enumerate(b.frame_ids)}
-            imgs_p = onp.stack([a.images[ia[int(p_ids[k])]] for k in ask])
-            imgs_q = onp.stack([b.images[ib[int(q_ids[k])]] for k in ask])
-            try:
-                with self._front_end():
-                    est = self.reconstructor.relative_pose(jnp.asarray(imgs_p), jnp.asarray(imgs_q))
-                if not isinstance(est, PairEstimate) or est.valid.shape[0] != ask.size:
-                    raise LexisgError("relative_pose returned a wrong result")
-                par = onp.asarray(est.T_pq.wxyz_xyz_logs, onp.float64)
-                ok = onp.asarray(est.valid, bool) & onp.isfinite(par).all(axis=1)
-                t_pq[ask] = onp.where(ok[:, None], par, _IDENTITY)
-                valid[ask] = ok
-            except Exception as err:
-                valid[ask] = False
-                note = f"relative_pose raised {type(err).__name__}: {err}"
-        return t_pq, valid, note
+    # --- edges ---------------------------------------------------------------------------
+    def _unit_ratios(self) -> List[float]:
+        """Log unit ratios of the live transition edges measured on shared frames."""
+        e = self.state.scene.rooms.edges
+        kind, z = onp.asarray(e.kind), onp.asarray(e.measured.wxyz_xyz_logs)
+        return [float(z[p.slot, 7]) for p in self.pairs
+                if p.slot >= 0 and kind[p.slot] == EdgeKind.TRANSITION and p.inliers > 0 and not p.note]
 
-    def _max_pairs(self) -> int:
-        """Most boundary pairs fused into one edge (four revisits' worth)."""
-        return 4 * self.config.pair_frames ** 2
-
-    def _scale_ratio(self, a: RoomRecord, b: RoomRecord) -> Optional[float]:
-        """Units of room ``a`` per unit of room ``b``, from depth on shared frames."""
-        return scale_ratio(a.boundary_depth, b.boundary_depth)
-
-    def _fuse(self, a: RoomRecord, b: RoomRecord, p_ids: onp.ndarray, q_ids: onp.ndarray,
-              t_pq: onp.ndarray, valid: onp.ndarray, ratio: Optional[float]):
-        return fuse_stored_pairs(a.frame_ids, a.local_poses, b.frame_ids, b.local_poses, p_ids, q_ids, t_pq,
-                                 valid, ratio, self._max_pairs(), 2 * self.config.max_batch, self._fusion)
-
-    def _estimate_edge(self, a: RoomRecord, b: RoomRecord, recon_b: Any, kind: int,
-                       bridge: bool) -> EdgeRecord:
-        """Transition edge ``a -> b`` (eq. 2); a weak edge if no pair is usable."""
-        p_ids, q_ids = self._pairs(a, b)
-        t_pq, valid, note = self._model_pairs(a, b, p_ids, q_ids)
-        ratio = self._scale_ratio(a, b)
-        fused = self._fuse(a, b, p_ids, q_ids, t_pq, valid, ratio)
-        if bridge and fused is None:
-            measured, info, desc = motion_prior(a.frame_ids, a.local_poses, b.frame_ids, b.local_poses,
-                                                self._bridge_scale_sigma(), self.config.gap_sigma)
-            return EdgeRecord(a.id, b.id, kind, measured, info, p_ids, q_ids, t_pq, valid,
-                              inliers=0, note=desc + (f" ({note})" if note else ""))
-        if fused is None:
-            sigma = self.config.gap_sigma
-            measured = _IDENTITY.copy()
-            if ratio is not None:
-                measured[7] = onp.log(ratio)
-            info = onp.eye(7) / sigma
-            note = note or ("bridge over a failed room: no valid pair" if bridge else "no valid pair")
-            return EdgeRecord(a.id, b.id, kind, measured, info, p_ids, q_ids, t_pq, valid,
-                              inliers=0, note=f"weak edge ({note})")
-        sqrt_info = _host(fused.sqrt_info, onp.float64)
-        if bridge and ratio is None:  # no shared frame: the rooms' unit ratio is not observed
-            sqrt_info = release_scale(sqrt_info, self._bridge_scale_sigma())
-        return EdgeRecord(
-            a.id, b.id, kind,
-            _host(fused.measured.wxyz_xyz_logs, onp.float64),
-            sqrt_info,
-            p_ids, q_ids, t_pq, valid,
-            inliers=int(fused.inlier_count),
-            note="bridge over a failed room" if bridge else "",
-        )
-
-    def _bridge_scale_sigma(self) -> float:
-        """Log-scale sigma of a bridge over a failed room, from the unit ratios measured on
-        the live transition edges so far (:func:`~lexisg_jax.mapper.bridge.unit_ratio_sigma`)."""
-        return unit_ratio_sigma([float(e.measured[7]) for e in self.edges
-                                 if e.live and e.kind == EdgeKind.TRANSITION and e.inliers > 0 and not e.note])
-
-    def _add_edge_record(self, edge: EdgeRecord) -> None:
-        a, b = self.rooms[edge.a], self.rooms[edge.b]
-        self.graph = reserve(self.graph, extra_edges=1)
-        self.graph = add_edge(self.graph, a.node, b.node, Sim3(jnp.asarray(edge.measured)),
-                              jnp.asarray(edge.sqrt_info), edge.kind)
-        self.edges.append(edge)
-
-    # --- loop closure (lexisg_jax.rooms.loop_closure, lexisg_jax.rooms.loop_merge) ------------------
-    def _store_features(self, record: RoomRecord) -> bool:
+    # --- loop closure (lexisg_jax.rooms.loop_closure, lexisg_jax.rooms.loop_merge) ---------------
+    def _store_features(self, room: RoomFrames) -> bool:
         """Add a live room to the loop-closure database; False if its features are unusable."""
-        if record.features is None:
+        if room.features is None:
             return False
-        if self._database is None:
-            self._database = empty_room_database(
-                8, capacity_bucket(2 * self.config.max_batch), record.features.shape[1], onp.float64)
         try:
-            self._database = database_add(self._database, record.node, record.features, record.frame_ids)
+            self.state = features_stored(self.state, room.node, room.features, room.frame_ids,
+                                         2 * self.config.max_batch)
         except LexisgError as err:
-            self.merge_rejections.append((record.id, record.id, f"no loop closure: {err}"))
+            self.merge_rejections.append((room.id, room.id, f"no loop closure: {err}"))
             return False
         return True
 
-    def _loop_candidate(self, record: RoomRecord) -> Optional[RoomRecord]:
-        """The stored room ``record`` revisits (:func:`~lexisg_jax.rooms.loop_closure.detect_loop_closure`),
-        or None. The room itself and the last ``loop_exclude_recent`` live rooms before it
-        (they share its boundary) are excluded."""
-        cfg = self.config
-        db = self._database
-        recent = [r for r in self.rooms if r.id < record.id and r.live]
-        excluded = {record.node} | {r.node for r in (recent[-cfg.loop_exclude_recent:] if cfg.loop_exclude_recent else [])}
-        n = db.image_mask.shape[1]
-        query = onp.zeros((n, db.dim))
-        query[: record.features.shape[0]] = record.features
-        cand = self._detect(db, jnp.asarray(query), jnp.arange(n) < record.features.shape[0],
-                            jnp.asarray(onp.isin(onp.asarray(db.node), list(excluded))),
-                            cfg.tau_s, cfg.tau_r)
-        if not bool(cand.found):
-            return None
-        node = int(cand.node)
-        return next(r for r in self.rooms if r.live and r.node == node)
-
-    def _try_loop_closure(self, new: RoomRecord) -> Optional[RoomRecord]:
+    def _try_loop_closure(self, new: RoomFrames) -> Optional[Tuple[RoomFrames, RoomReconstruction]]:
         """Merge ``new`` with the room it revisits, if verification holds
-        (:func:`~lexisg_jax.rooms.loop_merge.merge_loop_closure`); the merged record or None."""
-        old = self._loop_candidate(new)
+        (:func:`~lexisg_jax.rooms.loop_merge.merge_loop_closure`): the merged room and its
+        reconstruction, or None."""
+        live = self._live_store()
+        old = loop_candidate(self.state.database, live, new, self.config, self._detect)
         if old is None:
             return None
-        live_edges = [e for e in self.edges if e.live]
         res: MergeResult = merge_loop_closure(
-            self.graph, self._database, old, new, {r.id: r for r in self.rooms if r.live}, live_edges,
-            self._reconstruct, self._loop_params)
+            self.state.scene.rooms, self.state.database, old, new, {r.id: r for r in live},
+            [p for p in self.pairs if p.slot >= 0], self._reconstruct, self._loop_params)
         if not res.accepted:
             self.merge_rejections.append((old.id, new.id, res.reason))
-            return None  # verification failed: graph unchanged
-        pos = res.positions
-        cand = RoomRecord(
-            id=len(self.rooms), frame_ids=onp.concatenate([old.frame_ids, new.frame_ids])[pos],
-            segment=(min(old.segment[0], new.segment[0]), max(old.segment[1], new.segment[1])),
-            features=onp.concatenate([old.features, new.features])[pos],
-            images=onp.concatenate([old.images, new.images])[pos], merged_from=(old.id, new.id),
-        )
-        self._fill_record(cand, res.reconstruction)
-        cand.boundary_depth = res.boundary_depth
-        cand.node = res.node
-        self.graph, self._database = res.graph, res.database
-        self.rooms.append(cand)
-        for e in live_edges:
-            if e.a in (old.id, new.id) or e.b in (old.id, new.id):
-                # Superseded: keep the fused measurement and its provenance, drop the pair data
-                # (only live edges are ever re-estimated).
-                e.live = False
-                e.p_ids, e.q_ids = e.p_ids[:0].copy(), e.q_ids[:0].copy()
-                e.T_pq, e.pair_valid = e.T_pq[:0].copy(), e.pair_valid[:0].copy()
-        for rec in (old, new):
-            rec.status = RoomStatus.MERGED
-            rec.merged_into = cand.id
-            rec.node = -1
-            # Superseded by the merged room: keep only the small records (ids, poses).
-            rec.images = None
-            rec.features = None
-            rec.points = onp.zeros((0, 3))
-            rec.colors = onp.zeros((0, 3))
-            rec.boundary_depth = {}
-            rec.objects = empty_room_objects()
-        for m in res.edges:
-            src = ", ".join(f"{a}->{b}" for a, b in m.sources)
-            self.edges.append(EdgeRecord(
-                cand.id if m.a == NEW_ROOM else m.a, cand.id if m.b == NEW_ROOM else m.b, EdgeKind.LOOP_CLOSURE,
-                m.measured, m.sqrt_info, m.p_ids, m.q_ids, m.T_pq, m.pair_valid, inliers=m.inliers,
-                note=f"re-estimated from edge(s) {src} after merging rooms {old.id} and {new.id}"))
-        self._merge_recon = res.reconstruction
-        self._prev_live = cand.id
-        return cand
+            return None  # verification failed: the state is unchanged
+        self.state, merged = merge_applied(self.state, self.store, self.pairs, old, new, res, self.config)
+        self._reattach_failed()
+        self._prev_live = merged.id
+        return merged, res.reconstruction
 
     # --- objects and optimisation -----------------------------------------------------------
-    def _lift(self, record: RoomRecord, recon: Optional[RoomReconstruction]) -> None:
+    def _set_objects(self, room: RoomFrames, objects: RoomObjects) -> None:
+        self.state, slots = room_objects_set(self.state, room.node, objects, self.labels)
+        room.object_slots = slots
+        room.object_extents = onp.asarray(objects.extents, onp.float64)
+        room.object_num_frames = onp.asarray(objects.num_frames, onp.int64)
+        room.object_track_ids = tuple(tuple(int(v) for v in t) for t in objects.track_ids)
+
+    def _lift(self, room: RoomFrames, recon: Optional[RoomReconstruction]) -> None:
         if self.segmenter is None or not self.config.lift_objects:
             return
         if recon is None:
-            recon, reason = self._reconstruct(record.images, record.frame_ids)
+            recon, _ = self._reconstruct(room.images, room.frame_ids)
             if recon is None:
                 return
         try:
             with self._front_end():
-                masks = self.segmenter.segment(jnp.asarray(record.images), jnp.asarray(record.frame_ids, jnp.int32))
-            record.objects = lift_objects(recon, masks, self.config.objects)
+                masks = self.segmenter.segment(jnp.asarray(room.images), jnp.asarray(room.frame_ids, jnp.int32))
+            objects = lift_objects(recon, masks, self.config.objects)
         except Exception as err:
-            record.objects = empty_room_objects()
-            record.reason = f"objects skipped: segmenter/lifting raised {type(err).__name__}: {err}"
+            objects = empty_room_objects()
+            room.reason = f"objects skipped: segmenter/lifting raised {type(err).__name__}: {err}"
+        self._set_objects(room, objects)
 
     def _fuse_objects(self) -> None:
         """One object per object across rooms and revisits, at the final poses."""
@@ -757,92 +484,17 @@ class StreamingMapper:
         if self.segmenter is None or not self.config.lift_objects or not cfg.fuse_across_rooms:
             return
         fused = fuse_map_objects(self.result(), cfg)
-        for record in self.rooms:
-            if record.id in fused:
-                record.objects = fused[record.id]
-
-    def _leaf_edge(self, edge: EdgeRecord) -> bool:
-        """The edge's target room has no other live edge and sits at the composed pose."""
-        if not edge.live:
-            return False
-        b = edge.b
-        if any(e.live and e is not edge and b in (e.a, e.b) for e in self.edges):
-            return False
-        want = compose_params(self.room_pose(self.rooms[edge.a]), edge.measured)
-        have = self.room_pose(self.rooms[b])
-        return bool(onp.allclose(want, have, atol=1e-9) or onp.allclose(want[4:], have[4:], atol=1e-9)
-                    and onp.allclose(onp.abs(want[:4] @ have[:4]), 1.0, atol=1e-12))
-
-    def _propagate_tree(self) -> bool:
-        """If the live graph is a spanning tree, set the poses exactly (zero cost).
-
-        Returns True when it was a tree (then there is nothing to optimise)."""
-        live_edges = [e for e in self.edges if e.live]
-        live = [r for r in self.rooms if r.live]
-        if len(live_edges) != len(live) - 1:
-            return False
-        adj: Dict[int, List[Tuple[int, onp.ndarray]]] = {r.id: [] for r in live}
-        inv = lambda p: onp.asarray(Sim3(onp.asarray(p)).inverse().wxyz_xyz_logs)  # noqa: E731
-        for e in live_edges:
-            adj[e.a].append((e.b, e.measured))
-            adj[e.b].append((e.a, inv(e.measured)))
-        anchor = next(r for r in live if r.node == int(self.graph.anchor))
-        poses = {anchor.id: self.room_pose(anchor)}
-        todo = [anchor.id]
-        while todo:
-            a = todo.pop()
-            for b, z in adj[a]:
-                if b not in poses:
-                    poses[b] = compose_params(poses[a], z)
-                    todo.append(b)
-        if len(poses) != len(live):
-            return False
-        params = onp.asarray(self.graph.poses.wxyz_xyz_logs).copy()
-        for r in live:
-            params[r.node] = poses[r.id]
-        self.graph = jdc.replace(self.graph, poses=Sim3(jnp.asarray(params, params.dtype)))
-        return True
+        for room in self.store:
+            if room.id in fused:
+                self._set_objects(room, fused[room.id])
 
     def _optimize(self, final: bool) -> None:
-        """Global optimisation of the room pose graph (III.G).
-
-        Exact shortcuts: a graph without a cycle is solved by composing its edges from
-        the anchor; and when the only change since the last solve is a new room joined
-        by one edge at the composed pose (a leaf), the previous optimum extended by
-        that pose is still the optimum (the new edge's residual is zero and no other
-        term changed), so LM is not rerun.
-        """
-        live_edges = [e for e in self.edges if e.live]
-        if not live_edges:
-            return
+        """Global optimisation of the room pose graph (III.G, :func:`~lexisg_jax.mapper.solve.optimise_map`)."""
         t0 = time.perf_counter()
-        if self._propagate_tree():
-            self._solved_edges = len(self.edges)
-            self.timing.optimizer += time.perf_counter() - t0
-            return
-        new = self.edges[self._solved_edges:]
-        if self._solved_edges and len(new) <= 1 and all(e.kind == EdgeKind.TRANSITION for e in new) and (
-                not new or self._leaf_edge(new[0])):
-            self._solved_edges = len(self.edges)
-            self.timing.optimizer += time.perf_counter() - t0
-            return
-        self._solved_edges = len(self.edges)
         try:
-            solved, info = optimize(self.graph, self.optimizer)
-            ok = bool(onp.isfinite(onp.asarray(solved.poses.wxyz_xyz_logs)).all())
-            if ok:
-                self.graph = solved
-            self.optimizer_log.append({
-                "rooms": int(onp.asarray(self.graph.node_mask).sum()),
-                "edges": len(live_edges),
-                "initial_cost": float(info.initial_cost),
-                "final_cost": float(info.final_cost),
-                "iterations": int(info.iterations),
-                "status": int(info.status),
-                "final": bool(final),
-                "applied": ok,
-            })
-        except LexisgError as err:
-            self.optimizer_log.append({"error": str(err), "final": bool(final)})
+            new = [p.slot for p in self.pairs[self.state.edges_solved:]]
+            self.state, entry = optimise_map(self.state, new, len(self.pairs), self.optimizer, final)
+            if entry is not None:
+                self.optimizer_log.append(entry)
         finally:
             self.timing.optimizer += time.perf_counter() - t0

@@ -62,6 +62,7 @@ from .build import (
     scene_graph_from_rooms,
     stack_scene_graphs,
     unstack_scene_graphs,
+    with_object_feature_dim,
 )
 from .merge import merge_rooms
 from .objects import add_object, add_room_objects, remove_objects, try_add_object
@@ -101,4 +102,5 @@ __all__ = [
     "try_set_room_points",
     "unstack_scene_graphs",
     "validate_scene_graph",
+    "with_object_feature_dim",
 ]

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any, Sequence
 
 import jax
+import jax_dataclasses as jdc
 import numpy as onp
 from jax import numpy as jnp
 
@@ -140,6 +141,17 @@ def pad_scene_graph(
         object_point_owner=_cat(sg.object_point_owner, dq, -1),
         object_points_used=sg.object_points_used,
     )
+
+
+def with_object_feature_dim(sg: SceneGraph, feature_dim: int) -> SceneGraph:
+    """The scene with its object feature width set to ``feature_dim`` (eager); only while
+    it has no live object (the width is fixed by the first objects added)."""
+    if onp.asarray(sg.objects.mask).any():
+        raise field_error("feature_dim", None, "the scene already has objects")
+    if int(feature_dim) < 0:
+        raise field_error("feature_dim", None, f"{feature_dim} is negative")
+    objects = _empty_objects(sg.objects.mask.shape[0], int(feature_dim), _dtype(sg))
+    return jdc.replace(sg, objects=objects)
 
 
 def num_objects(sg: SceneGraph) -> jax.Array:

@@ -69,6 +69,11 @@ class LabelTable:
     def __len__(self) -> int:
         return len(self._names)
 
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, LabelTable) and self._names == other._names
+
+    __hash__ = None  # mutable
+
 
 @jdc.pytree_dataclass
 class RoomAttributes:
