@@ -14,6 +14,7 @@ import jax
 import numpy as onp
 import pytest
 
+from lexisg_jax.export import load_map, save_map
 from lexisg_jax.graph import EdgeKind
 from lexisg_jax.mapper.config import MapperConfig
 from lexisg_jax.mapper.streaming import StreamingMapper
@@ -97,7 +98,7 @@ def test_transitions_return_new_states_and_leave_their_input_alone(mapped):
     assert isinstance(jax.tree.unflatten(treedef, leaves), MapState)
 
 
-def test_open_plan_area_labels_sit_beside_the_room_cloud(mapped):
+def test_open_plan_area_labels_sit_beside_the_room_cloud(mapped, tmp_path):
     mapper, result = mapped
     # The fake rooms are not open-plan: no room carries labels; a labelled room keeps one per cloud row.
     assert all(r.areas is None for r in result.rooms)
@@ -107,3 +108,6 @@ def test_open_plan_area_labels_sit_beside_the_room_cloud(mapped):
                                                    if f.id == room.id else f for f in result.frames])
     rec = labelled.rooms[room.id]
     assert rec.areas.shape == (rec.points.shape[0],) == (len(rec.colors),)
+    back = load_map(save_map(labelled, tmp_path / "sg"))  # saved beside the scene graph's cloud rows
+    assert onp.array_equal(back.rooms[room.id].areas, rec.areas)
+    assert onp.array_equal(back.rooms[room.id].points, rec.points)

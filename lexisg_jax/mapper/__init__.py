@@ -1,5 +1,7 @@
-"""The LEXI-SG mapper: the streaming object (the one place with state), its batch entry
-point, the sliding-window baseline, objects and evaluation."""
+"""The LEXI-SG mapper: the map's state as a pytree and its pure transitions
+(:mod:`~lexisg_jax.mapper.transitions`), the streaming driver that holds them
+(:class:`StreamingMapper`, the one place with state), its batch entry point, the
+sliding-window baseline, objects and evaluation."""
 
 from .batch import map_sequence
 from .config import MapperConfig
