@@ -200,7 +200,7 @@ def main() -> None:
     print(f"memory: {args.stream}-frame stream, sampled every 1000 frames; "
           f"MALLOC_ARENA_MAX={os.environ.get('MALLOC_ARENA_MAX', 'unset (glibc default: 8 x cores)')}")
     res, wall, samples = _run(world, args.stream, sample_every=1000)
-    print("  map = deep size of the map's records (rooms, edges incl. superseded ones, logs, graph);")
+    print("  map = deep size of the map's state (scene graph, detector, database) and frame store (rooms, edges incl. superseded ones), logs;")
     print("  arrays = their big arrays' data only; malloc used / free-kept from glibc mallinfo2")
     print("  jax_arrays = live jax.Array buffers; compiles = XLA compilations so far in the process")
     print("  frames  RSS_MB  map_MB  arrays_MB  RSS-map_MB  malloc_used_MB  malloc_free_MB  live_rooms  jax_arrays  compiles")
