@@ -1,4 +1,5 @@
-"""Outputs of a map: scene-graph save/load, Spark-DSG, PLY, TUM and OpenLex3D round trips.
+"""Outputs of a map: its records read off the scene graph, scene-graph save/load, Spark-DSG,
+PLY, TUM and OpenLex3D round trips.
 
 The map comes from the fake world (tests/test_mapper_fakes.py): rooms visited as
 0, 1, 2, 1, 3 (one loop-closure merge) with room 3's reconstruction raising, so the
@@ -16,8 +17,10 @@ import trimesh
 
 from lexisg_jax.errors import LexisgError
 from lexisg_jax.export import export_all, load_map, openlex3d_triplet, save_map
+from lexisg_jax.graph import EdgeKind
 from lexisg_jax.io.trajectory import read_tum
 from lexisg_jax.metrics.openlex3d import load_triplet
+from lexisg_jax.scene_graph import FailureReason, validate_scene_graph
 
 from test_mapper_fakes import FailingReconstructor, FakeReconstructor, FakeWorld, run_fake
 
@@ -136,3 +139,57 @@ def test_ply_tum_and_openlex3d_round_trip(result, tmp_path):
     assert back.embeddings.shape[0] == sum(r.objects.count for r in live)
     meta = json.loads((tmp_path / "scene_graph" / "scene_graph.json").read_text())
     assert [r["status"] for r in meta["rooms"]].count("failed") == len(result.failed_rooms())
+
+
+def test_the_records_are_read_off_the_scene_graph(result):
+    """The map's records come from its scene graph: poses, frame ranges, clouds, objects,
+    failures, edges; the optimiser's graph is the scene graph without the failed nodes."""
+    sg = validate_scene_graph(result.scene_graph)
+    poses = onp.asarray(sg.rooms.poses.wxyz_xyz_logs)
+    ra = sg.room_attrs
+    live = result.live_rooms()
+    assert len(live) == int((onp.asarray(sg.rooms.node_mask) & ~onp.asarray(ra.failed)).sum())
+    for r in live:
+        assert onp.array_equal(result.room_pose(r), poses[r.node])
+        assert (int(ra.frame_start[r.node]), int(ra.frame_end[r.node])) == (r.segment[0], r.segment[1] + 1)
+        off, cnt = int(ra.point_offset[r.node]), int(ra.point_count[r.node])
+        assert onp.array_equal(r.points, onp.asarray(sg.room_points)[off: off + cnt]) and cnt == len(r.colors)
+        obj = onp.flatnonzero(onp.asarray(sg.objects.mask) & (onp.asarray(sg.objects.room) == r.node))
+        assert sorted(result.frames[r.id].object_slots.tolist()) == obj.tolist()
+        assert r.objects.count == obj.size
+        for k, slot in enumerate(result.frames[r.id].object_slots.tolist()):
+            assert onp.array_equal(r.objects.poses[k], onp.asarray(sg.objects.pose.wxyz_xyz_logs)[slot])
+            assert r.objects.labels[k] == result.labels.name_of(int(sg.objects.label[slot]))
+    assert sum(r.objects.count for r in live) == int(onp.asarray(sg.objects.mask).sum()) >= 2
+    # Failed rooms are failed nodes; merged rooms have no node.
+    failed = onp.flatnonzero(onp.asarray(sg.rooms.node_mask) & onp.asarray(ra.failed))
+    assert len(failed) == len(result.failed_rooms())
+    assert (onp.asarray(ra.failure_reason)[failed] == FailureReason.RECONSTRUCTION).all()
+    assert all(r.node == -1 and result.frames[r.id].node == -1 for r in result.rooms if r.merged_into >= 0)
+    # Every live edge is a valid scene-graph edge between its rooms' nodes, with its measurement.
+    e = sg.rooms.edges
+    for rec, pairs in zip(result.edges, result.pairs):
+        if rec.live:
+            k = pairs.slot
+            assert bool(e.valid[k]) and int(e.kind[k]) == rec.kind
+            assert (int(e.i[k]), int(e.j[k])) == (result.rooms[rec.a].node, result.rooms[rec.b].node)
+            assert onp.array_equal(rec.measured, onp.asarray(e.measured.wxyz_xyz_logs)[k])
+    assert any(r.kind == EdgeKind.LOOP_CLOSURE for r in result.live_edges())
+    # The optimiser's graph is the scene graph without the failed nodes and their leaf edges.
+    g = result.graph
+    assert int(onp.asarray(g.node_mask).sum()) == len(live)
+    assert int(onp.asarray(g.edges.valid).sum()) == len(result.live_edges())
+
+
+def test_open_plan_area_labels_sit_beside_the_room_cloud(result, tmp_path):
+    # The fake rooms are not open-plan: no room carries labels; a labelled room keeps one per cloud row.
+    assert all(r.areas is None for r in result.rooms)
+    room = result.frames[result.live_rooms()[0].id]
+    n = int(result.scene_graph.room_attrs.point_count[room.node])
+    labelled = dataclasses.replace(result, frames=[dataclasses.replace(f, areas=onp.arange(n) % 2)
+                                                   if f.id == room.id else f for f in result.frames])
+    rec = labelled.rooms[room.id]
+    assert rec.areas.shape == (rec.points.shape[0],) == (len(rec.colors),)
+    back = load_map(save_map(labelled, tmp_path / "sg"))  # saved beside the scene graph's cloud rows
+    assert onp.array_equal(back.rooms[room.id].areas, rec.areas)
+    assert onp.array_equal(back.rooms[room.id].points, rec.points)
