@@ -46,6 +46,7 @@ for p in (ROOT, ROOT / "benchmarks"):
 import paper_tables as pt  # noqa: E402
 
 from lexisg_jax.mapper.config import MapperConfig  # noqa: E402
+from lexisg_jax.scene_graph.areas import join_room_areas  # noqa: E402
 from lexisg_jax.mapper.evaluation import score_map  # noqa: E402
 from models.simulated import SimulatedNoise  # noqa: E402
 
@@ -62,7 +63,8 @@ def _scores(result, scene: pt.Scene) -> Dict[str, float]:
 
 def _whole(result):
     """The same map with every room whole (no open-plan areas)."""
-    return dataclasses.replace(result, rooms=[dataclasses.replace(r, areas=None) for r in result.rooms])
+    return dataclasses.replace(result, scene_graph=join_room_areas(result.scene_graph),
+                               frames=[dataclasses.replace(f, areas=None) for f in result.frames])
 
 
 def _build(seed: int, args: argparse.Namespace, open_plan: bool) -> pt.Scene:

@@ -16,7 +16,7 @@ from lexisg_jax.scene_graph import (
     add_object, add_room, empty_scene_graph, room_points_world, set_room_points,
     validate_scene_graph,
 )
-from lexisg_jax.scene_graph.areas import area_roots, split_room_areas
+from lexisg_jax.scene_graph.areas import area_roots, join_room_areas, split_room_areas
 from lexisg_jax.sim3 import Sim3
 from test_mapper_fakes import FakeReconstructor, FakeWorld, run_fake
 
@@ -166,6 +166,14 @@ def test_split_room_areas_gives_each_area_a_node_on_its_room_pose():
     ed = out.rooms.edges
     assert (int(ed.i[e]), int(ed.j[e]), int(ed.kind[e])) == (room, area, EdgeKind.TRANSITION)
     assert onp.allclose(onp.asarray(ed.measured.wxyz_xyz_logs)[e], [1, 0, 0, 0, 0, 0, 0, 0])
+    # Joined again: the room whole, the area node and its leaf edge gone.
+    back = validate_scene_graph(join_room_areas(out))
+    assert int(onp.asarray(back.rooms.node_mask).sum()) == int(onp.asarray(sg.rooms.node_mask).sum())
+    assert int(back.room_attrs.point_count[room]) == int(sg.room_attrs.point_count[room])
+    bp, bo = (onp.asarray(a) for a in room_points_world(back))
+    assert onp.array_equal(bp, before_pts) and onp.array_equal(bo, before_owner)
+    assert onp.asarray(back.objects.room)[onp.asarray(back.objects.mask)].tolist() == [room, room]
+    assert int(onp.asarray(back.rooms.edges.valid).sum()) == int(onp.asarray(sg.rooms.edges.valid).sum())
 
 
 def test_split_room_areas_checks_its_labels():

@@ -38,7 +38,7 @@ from .points import _check_live_room_eager
 from .pytree import SceneGraph, _dtype, _host
 from .rooms import add_room
 
-__all__ = ["area_roots", "nearest_area", "split_room_areas"]
+__all__ = ["area_roots", "join_room_areas", "nearest_area", "split_room_areas"]
 
 
 def nearest_area(points: onp.ndarray, labels: onp.ndarray, queries: onp.ndarray) -> onp.ndarray:
@@ -121,3 +121,33 @@ def area_roots(sg: SceneGraph, slots: Any = None) -> onp.ndarray:
         return root
     s = onp.asarray(slots)
     return onp.where(s >= 0, root[onp.clip(s, 0, root.shape[0] - 1)], -1)
+
+
+def join_room_areas(sg: SceneGraph) -> SceneGraph:
+    """The inverse of :func:`split_room_areas`: every room whole again (eager). Each area
+    node's cloud rows and objects return to its room, the area nodes and their leaf edges
+    leave the graph; the rooms' own poses, edges and frame ranges are untouched."""
+    ra = sg.room_attrs
+    area_of = onp.asarray(ra.area_of)
+    live = onp.asarray(sg.rooms.node_mask)
+    areas = live & (area_of >= 0)
+    if not areas.any():
+        return sg
+    offset, count = onp.array(ra.point_offset), onp.array(ra.point_count)
+    for room in onp.unique(area_of[areas]).tolist():
+        mine = onp.flatnonzero(areas & (area_of == room))
+        count[room] += int(count[mine].sum())  # the areas' rows follow the room's (ordered by area)
+        count[mine] = 0
+    owner = onp.array(sg.room_point_owner)
+    owner = area_roots(sg, owner)
+    parent = area_roots(sg, onp.asarray(sg.objects.room)).astype(onp.int32)
+    e = sg.rooms.edges
+    touch = areas[onp.asarray(e.i)] | areas[onp.asarray(e.j)]
+    rooms = jdc.replace(sg.rooms, node_mask=_host(live & ~areas),
+                        edges=jdc.replace(e, valid=_host(onp.asarray(e.valid) & ~touch)))
+    return jdc.replace(
+        sg, rooms=rooms,
+        room_attrs=jdc.replace(ra, point_offset=_host(offset), point_count=_host(count),
+                               area_of=_host(onp.full_like(area_of, -1))),
+        room_point_owner=_host(owner.astype(onp.asarray(sg.room_point_owner).dtype)),
+        objects=jdc.replace(sg.objects, room=_host(parent)))
