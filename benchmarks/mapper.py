@@ -37,6 +37,7 @@ import os
 import statistics
 import sys
 import time
+import warnings
 from pathlib import Path
 
 # As the ``lexisg`` command does: single-threaded XLA and OpenBLAS (small kernels, shared CPU).
@@ -94,6 +95,32 @@ def _map_bytes(mapper: StreamingMapper) -> int:
     scene graph keeps their ids, poses and provenance), the per-frame log, the
     optimiser log and the room graph, as Python objects with their arrays."""
     return _deep_bytes([mapper.rooms, mapper.edges, mapper.log, mapper.optimizer_log, mapper.graph], set())
+
+
+def _map_bytes_apart(mapper: StreamingMapper) -> int:
+    """:func:`_map_bytes` computed in a forked copy of the process, so the walk's own
+    temporaries (a set of every object's id, which grows with the map) never enter this
+    process's heap: measured in-process, they stayed behind as freed-but-kept memory
+    and pinned small-object arenas, and showed up as growth beyond the map."""
+    if not hasattr(os, "fork"):
+        return _map_bytes(mapper)
+    r, w = os.pipe()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # JAX's warning on fork: the child runs no XLA
+        pid = os.fork()
+    if pid == 0:  # the child only reads Python objects and array sizes
+        try:
+            os.close(r)
+            os.write(w, str(_map_bytes(mapper)).encode())
+        finally:
+            os._exit(0)
+    os.close(w)
+    data = b""
+    while chunk := os.read(r, 64):
+        data += chunk
+    os.close(r)
+    os.waitpid(pid, 0)
+    return int(data)
 
 
 def _map_array_bytes(mapper: StreamingMapper) -> int:
@@ -155,7 +182,7 @@ def _world(frames: int) -> FakeWorld:
     return FakeWorld(visits=tuple(visits), frames_per_room=40)
 
 
-def _run(world: FakeWorld, frames: int, sample_every: int = 0):
+def _run(world: FakeWorld, frames: int, sample_every: int = 0, show=None):
     rec = FakeReconstructor(world, scale_std=0.05, drift_deg_per_m=0.3, pair_rot_deg=0.5, pair_trans=0.01)
     mapper = StreamingMapper(rec, FakeEncoder(world, noise=0.05), FakeSegmenter(world), CONFIG)
     samples = []
@@ -164,8 +191,10 @@ def _run(world: FakeWorld, frames: int, sample_every: int = 0):
         mapper.add_frame(world.image(i), i, float(world.timestamps[i]))
         if sample_every and (i + 1) % sample_every == 0:
             used, free = _malloc_mb()
-            samples.append((i + 1, _rss_mb(), _map_bytes(mapper) / 2**20, _map_array_bytes(mapper) / 2**20,
+            samples.append((i + 1, _rss_mb(), _map_bytes_apart(mapper) / 2**20, _map_array_bytes(mapper) / 2**20,
                             used, free, sum(r.live for r in mapper.rooms), len(jax.live_arrays()), _COMPILES[0]))
+            if show is not None:
+                show(samples[-1])
     result = mapper.finish()
     return result, time.perf_counter() - t0, samples
 
@@ -198,14 +227,18 @@ def main() -> None:
         return
     print(f"memory: {args.stream}-frame stream, sampled every 1000 frames; "
           f"MALLOC_ARENA_MAX={os.environ.get('MALLOC_ARENA_MAX', 'unset (glibc default: 8 x cores)')}")
-    res, wall, samples = _run(world, args.stream, sample_every=1000)
-    print("  map = deep size of the map's records (rooms, edges incl. superseded ones, logs, graph);")
-    print("  arrays = their big arrays' data only; malloc used / free-kept from glibc mallinfo2")
+    print("  map = deep size of the map's records (rooms, edges incl. superseded ones, logs, graph),")
+    print("  walked in a forked copy of the process; arrays = their big arrays' data only;")
+    print("  malloc used / free-kept from glibc mallinfo2")
     print("  jax_arrays = live jax.Array buffers; compiles = XLA compilations so far in the process")
     print("  frames  RSS_MB  map_MB  arrays_MB  RSS-map_MB  malloc_used_MB  malloc_free_MB  live_rooms  jax_arrays  compiles")
-    for n, rss, mb, arr, used, free, live, nja, nc in samples:
+
+    def show(sample: tuple) -> None:
+        n, rss, mb, arr, used, free, live, nja, nc = sample
         print(f"  {n:6d}  {rss:6.1f}  {mb:6.2f}  {arr:9.2f}  {rss - mb:10.1f}  {used:14.1f}  {free:14.1f}  {live:10d}"
-              f"  {nja:10d}  {nc:8d}")
+              f"  {nja:10d}  {nc:8d}", flush=True)
+
+    res, wall, samples = _run(world, args.stream, sample_every=1000, show=show)
     base = [s[1] - s[2] for s in samples]
     half = samples[len(samples) // 2 :]
     d_rss_map = (half[-1][1] - half[-1][2]) - (half[0][1] - half[0][2])
@@ -215,6 +248,9 @@ def main() -> None:
           f"({half[0][0]}->{half[-1][0]}): RSS-map {d_rss_map:+.1f} MB, malloc_used-map {d_used_map:+.1f} MB, "
           f"malloc_free {d_free:+.1f} MB, map {half[-1][2] - half[0][2]:+.1f} MB; "
           f"mapper {res.timing.frames / res.timing.mapper:.0f} frames/s, wall {wall:.0f} s")
+    span = half[-1][0] - half[0][0]
+    print(f"  growth beyond the map over the second half: {d_rss_map * 1024 / span:.3f} KB per frame "
+          f"(map {(half[-1][2] - half[0][2]) * 1024 / span:.3f} KB per frame)")
     if _LIBC is not None:  # experiment: how much of RSS is free memory malloc keeps
         rss0 = _rss_mb()
         _LIBC.malloc_trim(0)
