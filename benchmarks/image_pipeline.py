@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import pickle
 import platform
 import sys
 import time
@@ -74,14 +75,27 @@ class RoomLog:
     def __init__(self, inner: Any, scene: Any) -> None:
         self._inner, self._scene = inner, scene
         self.batches: List[Dict[str, float]] = []
+        self.seconds: Dict[str, float] = {"reconstruct": 0.0, "sfm": 0.0, "densify": 0.0, "pairs": 0.0}
+        self.counts: Dict[str, int] = {}
+
+    def _report(self, t0: float) -> None:
+        self.seconds["reconstruct"] += time.perf_counter() - t0
+        rep = getattr(self._inner, "last_report", None)
+        for k, v in ((rep.seconds or {}) if rep is not None else {}).items():
+            self.seconds[k] = self.seconds.get(k, 0.0) + v
+        for k, v in ((rep.counts or {}) if rep is not None else {}).items():
+            self.counts[k] = self.counts.get(k, 0) + v
 
     def reconstruct(self, images, frame_ids):
         ids = onp.asarray(frame_ids)
+        t0 = time.perf_counter()
         try:
             recon = self._inner.reconstruct(images, frame_ids)
         except Exception:
+            self._report(t0)
             self.batches.append({"frames": len(ids), "registered": 0, "ate_share": onp.nan})
             raise
+        self._report(t0)
         T = onp.asarray(recon.poses.as_matrix())
         ok = onp.isfinite(T).all(axis=(1, 2))
         entry = {"frames": len(ids), "registered": int(ok.sum()), "ate_share": onp.nan}
@@ -95,20 +109,41 @@ class RoomLog:
         return recon
 
     def relative_pose(self, images_p, images_q):
-        return self._inner.relative_pose(images_p, images_q)
+        t0 = time.perf_counter()
+        try:
+            return self._inner.relative_pose(images_p, images_q)
+        finally:
+            self.seconds["pairs"] += time.perf_counter() - t0
+
+
+class CueLog:
+    """Wraps a cue encoder: wall seconds spent encoding."""
+
+    def __init__(self, inner: Any) -> None:
+        self._inner, self.seconds = inner, 0.0
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inner, name)
+
+    def encode_images(self, images):
+        t0 = time.perf_counter()
+        try:
+            return self._inner.encode_images(images)
+        finally:
+            self.seconds += time.perf_counter() - t0
 
 
 def run_front_end(scene: Any, name: str, base: MapperConfig) -> Dict[str, Any]:
     t_cam = scene.seq.camera
     if name == "image":
         fe = make_image_frontend(intrinsics=(t_cam.fx, t_cam.fy, t_cam.cx, t_cam.cy))
-        rec, cues = RoomLog(fe.reconstructor, scene), fe.cue_encoder
+        rec, cues = RoomLog(fe.reconstructor, scene), CueLog(fe.cue_encoder)
         cfg = dataclasses.replace(base, max_batch=IMAGE_BATCH)
     else:
         fe = make_simulated_frontend(scene.seq, dataclasses.replace(SimulatedNoise(seed=scene.seed), failure_prob=0.0))
         rec, cues, cfg = fe.reconstructor, fe.cue_encoder, base
     run = RunResult(name)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:
@@ -116,9 +151,15 @@ def run_front_end(scene: Any, name: str, base: MapperConfig) -> Dict[str, Any]:
         except Exception as err:  # a failed run is a table entry, not a crash
             run.error = f"{type(err).__name__}: {err}"
     run.seconds = time.perf_counter() - t0
-    out: Dict[str, Any] = {"frames": int(scene.images.shape[0]), "seconds": run.seconds,
-                           "fps": scene.images.shape[0] / run.seconds, "error": run.error}
+    cpu = time.process_time() - c0
+    out: Dict[str, Any] = {"frames": int(scene.images.shape[0]), "seconds": run.seconds, "cpu_seconds": cpu,
+                           "fps": scene.images.shape[0] / run.seconds, "cpu_fps": scene.images.shape[0] / cpu,
+                           "load": _load(), "error": run.error}
     if isinstance(rec, RoomLog):
+        stages = dict(rec.seconds, cues=cues.seconds)
+        stages["mapper (rest)"] = run.seconds - rec.seconds["reconstruct"] - rec.seconds["pairs"] - cues.seconds
+        out["stages"] = stages
+        out["counts"] = dict(rec.counts)
         fr = sum(b["frames"] for b in rec.batches)
         out["registered"] = sum(b["registered"] for b in rec.batches) / fr if fr else 0.0
         shares = [b["ate_share"] for b in rec.batches if onp.isfinite(b["ate_share"])]
@@ -132,6 +173,29 @@ def run_front_end(scene: Any, name: str, base: MapperConfig) -> Dict[str, Any]:
         out["live_rooms"] = len(run.result.live_rooms())
         out["failed_rooms"] = len(run.result.failed_rooms())
     return out
+
+
+def _cached_scene(seed: int, args: argparse.Namespace) -> Any:
+    """:func:`paper_tables.build_scene`, pickled under ``--scene-cache`` when given."""
+    if not args.scene_cache:
+        return build_scene(seed, args)
+    path = Path(args.scene_cache) / f"scene_{seed}_{args.rooms}_{args.width}x{args.height}_{args.fps:g}.pkl"
+    if path.exists():
+        with open(path, "rb") as fh:
+            return pickle.load(fh)
+    scene = build_scene(seed, args)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "wb") as fh:
+        pickle.dump(scene, fh)
+    return scene
+
+
+def _load() -> float:
+    """1-minute load average (NaN where unknown)."""
+    try:
+        return float(open("/proc/loadavg").read().split()[0])
+    except OSError:
+        return float("nan")
 
 
 def _stats(vals: List[Optional[float]], worst: str) -> str:
@@ -153,6 +217,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--quick", action="store_true", help="2 worlds of 3 rooms, 320x240, 3 fps")
     p.add_argument("--front-ends", default="image,simulated")
     p.add_argument("--out", default=None, help="write the markdown report here too")
+    p.add_argument("--scene-cache", default=None, help="keep rendered worlds here (pickles) for reruns")
     args = p.parse_args(argv)
     if args.quick:
         args.scenes, args.rooms = 2, 3
@@ -162,7 +227,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     names = args.front_ends.split(",")
     per: Dict[int, Dict[str, Dict[str, Any]]] = {}
     for seed in range(args.first_seed, args.first_seed + args.scenes):
-        scene = build_scene(seed, args)
+        scene = _cached_scene(seed, args)
         per[seed] = {}
         for name in names:
             r = run_front_end(scene, name, base)
@@ -180,11 +245,31 @@ def main(argv: Optional[List[str]] = None) -> int:
             ("HOV-SG room precision", "hovsg_p", "min"), ("HOV-SG room recall", "hovsg_r", "min"),
             ("registered-frame share", "registered", "min"), ("room ATE / room diagonal (median)", "room_ate_share", "max"),
             ("rooms in the map", "live_rooms", "min"), ("failed rooms", "failed_rooms", "max"),
-            ("frames/s (front end + mapper)", "fps", "min")]
+            ("frames/s (front end + mapper), wall", "fps", "min"),
+            ("frames/s (front end + mapper), CPU time", "cpu_fps", "min"),
+            ("load average during the run (1 min, at its end)", "load", "max")]
     for label, key, worst in rows:
         lines.append(f"| {label} | " + " | ".join(_stats([per[s][n].get(key) for s in per], worst) for n in names) + " |")
     lines.append("")
     lines.append("Entries: mean ± standard deviation (median, worst; worlds with a value / worlds). X: no value.")
+    staged = [per[s_]["image"] for s_ in per if "image" in per[s_] and per[s_]["image"].get("stages")]
+    if staged:
+        frames = sum(r["frames"] for r in staged)
+        keys = list(staged[0]["stages"])
+        lines += ["", "Where the image front end's wall time goes (all worlds together; ms per stream frame):", "",
+                  "| stage | ms per frame | share |", "|---|---|---|"]
+        total = sum(r["seconds"] for r in staged)
+        for k in keys:
+            v = sum(r["stages"].get(k, 0.0) for r in staged)
+            lines.append(f"| {k} | {1000 * v / frames:.0f} | {100 * v / total:.0f} % |")
+        lines.append(f"| total | {1000 * total / frames:.0f} | 100 % |")
+        counts: Dict[str, int] = {}
+        for r in staged:
+            for k, v in r.get("counts", {}).items():
+                counts[k] = counts.get(k, 0) + v
+        lines += ["", "sfm and densify are parts of reconstruct. How batch frames registered: "
+                  + ", ".join(f"{k} {v}" for k, v in counts.items()) + " (fallback: batches reconstructed "
+                  "by SfM over every frame)."]
     text = "\n".join(lines)
     print(text)
     if args.out:

@@ -15,7 +15,7 @@ from typing import Dict, Tuple
 import cv2
 import numpy as np
 
-__all__ = ["MotionCheck", "check_rotation_only"]
+__all__ = ["MotionCheck", "check_rotation_only", "fit_rotation"]
 
 Matches = Dict[Tuple[int, int], Tuple[np.ndarray, np.ndarray]]
 
@@ -34,7 +34,7 @@ class MotionCheck:
     """Largest per-pair median residual of the rotation-only model, pixels."""
 
 
-def _fit_rotation(K: np.ndarray, xa: np.ndarray, xb: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+def fit_rotation(K: np.ndarray, xa: np.ndarray, xb: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     """Rotation ``R_ba`` (rays of a to rays of b) and the per-match pixel residuals."""
     Kinv = np.linalg.inv(K)
     ra = np.c_[xa, np.ones(len(xa))] @ Kinv.T
@@ -67,7 +67,7 @@ def check_rotation_only(matches: Matches, K: np.ndarray, num_frames: int,
     for (a, b), (xa, xb) in matches.items():
         if len(xa) < min_matches:
             continue
-        R, res = _fit_rotation(K, xa, xb)
+        R, res = fit_rotation(K, xa, xb)
         worst = max(worst, float(np.median(res)))
         rel[(a, b)] = R
     if not rel or worst > max_parallax_px:

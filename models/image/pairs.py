@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 from collections import OrderedDict
+from functools import lru_cache
 from typing import Optional, Tuple
 
 import cv2
@@ -32,7 +33,8 @@ from jax import numpy as jnp
 from lexisg_jax.protocols import PairEstimate, check_images
 from lexisg_jax.sim3 import Sim3
 
-__all__ = ["DepthCache", "PairOptions", "estimate_pair", "estimate_pairs", "image_digest"]
+__all__ = ["DepthCache", "PairOptions", "estimate_pair", "estimate_pairs", "image_digest", "match_descriptors",
+           "sift_features"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,7 +86,7 @@ class DepthCache:
 _FEATURES: "OrderedDict[Tuple[str, int, int], Tuple[np.ndarray, np.ndarray]]" = OrderedDict()
 
 
-def _sift(grey: np.ndarray, max_features: int, first_octave: int = 0) -> Tuple[np.ndarray, np.ndarray]:
+def sift_features(grey: np.ndarray, max_features: int, first_octave: int = 0) -> Tuple[np.ndarray, np.ndarray]:
     """Keypoints and descriptors of one grey image (the last 64 images' are kept: a
     transition edge pairs each boundary frame with several frames of the other room)."""
     key = (image_digest(grey), int(max_features), int(first_octave))
@@ -98,18 +100,23 @@ def _sift(grey: np.ndarray, max_features: int, first_octave: int = 0) -> Tuple[n
     return out
 
 
-def _extract(grey: np.ndarray, max_features: int, first_octave: int) -> Tuple[np.ndarray, np.ndarray]:
+@lru_cache(maxsize=8)
+def _extractor(max_features: int, first_octave: int):
     opts = pycolmap.FeatureExtractionOptions()
     opts.num_threads = 1
     opts.sift.max_num_features = max_features
     opts.sift.first_octave = first_octave
-    extractor = pycolmap.FeatureExtractor.create(opts, pycolmap.Device.cpu)
+    return pycolmap.FeatureExtractor.create(opts, pycolmap.Device.cpu)
+
+
+def _extract(grey: np.ndarray, max_features: int, first_octave: int) -> Tuple[np.ndarray, np.ndarray]:
+    extractor = _extractor(int(max_features), int(first_octave))
     kp, desc = extractor.extract_from_uint8_array(np.ascontiguousarray(grey))
     xy = np.asarray(pycolmap.keypoints_to_matrix(kp), np.float64).reshape(-1, 4)[:, :2] - 0.5
     return xy, np.asarray(desc.data, np.float32).reshape(len(xy), -1)
 
 
-def _match(da: np.ndarray, db: np.ndarray, ratio: float) -> np.ndarray:
+def match_descriptors(da: np.ndarray, db: np.ndarray, ratio: float) -> np.ndarray:
     if len(da) < 2 or len(db) < 2:
         return np.zeros((0, 2), int)
     bf = cv2.BFMatcher(cv2.NORM_L2)
@@ -166,9 +173,9 @@ def estimate_pair(img_p: np.ndarray, img_q: np.ndarray, cache: DepthCache,
     small = max(gp.shape) <= options.small_side
     feats = options.max_features or (1024 if small else 2048)
     octave = options.first_octave if options.first_octave is not None else (0 if small else -1)
-    xp, desc_p = _sift(gp, feats, octave)
-    xq, desc_q = _sift(gq, feats, octave)
-    m = _match(desc_p, desc_q, options.ratio)
+    xp, desc_p = sift_features(gp, feats, octave)
+    xq, desc_q = sift_features(gq, feats, octave)
+    m = match_descriptors(desc_p, desc_q, options.ratio)
     if len(m) < options.min_inliers:
         return nan, 0.0, f"too little overlap: {len(m)} matches"
     a, b = xp[m[:, 0]], xq[m[:, 1]]

@@ -31,6 +31,7 @@ the camera of the first frame that did.
 from __future__ import annotations
 
 import dataclasses
+import time
 import warnings
 from typing import Optional, Tuple
 
@@ -43,9 +44,10 @@ from lexisg_jax.protocols import PairEstimate, RoomReconstruction, check_frame_i
 from lexisg_jax.sim3 import Sim3
 
 from .densify import SweepOptions
+from .keyframes import KeyframeOptions, run_keyframe_sfm
 from .motion import check_rotation_only
 from .pairs import DepthCache, PairOptions, estimate_pairs
-from .sfm import SfmOptions, SfmResult, camera_matrix, run_sfm
+from .sfm import SfmOptions, SfmResult, camera_matrix
 
 __all__ = [
     "ImageFrontendConfig",
@@ -89,15 +91,17 @@ class ImageFrontendConfig:
     """Fill depth by plane-sweep stereo (else only the sparse triangulated pixels)."""
     sweep: SweepOptions = SweepOptions()
     """Plane-sweep settings (planes, neighbour views, window)."""
-    densify_max_frames: Optional[int] = 8
+    densify_max_frames: Optional[int] = 4
     """Densify at most this many frames of a batch (None: all): the first and last
     ``densify_ends`` (the frames transition edges and room-scale ratios read) and the
     rest evenly spaced. The others keep their triangulated depth only (confidence 0
     elsewhere). The plane sweep is the front-end's costliest step on a CPU."""
-    densify_ends: int = 3
+    densify_ends: int = 1
     on_failure: str = "nan"
     """``"nan"``: return a non-finite result (protocol); ``"raise"``: raise the reason."""
     sfm: SfmOptions = SfmOptions()
+    keyframes: KeyframeOptions = KeyframeOptions()
+    """COLMAP on every ``keyframes.step``-th frame, the others by PnP (:mod:`.keyframes`)."""
 
 
 @dataclasses.dataclass
@@ -114,6 +118,10 @@ class RoomReport:
     warnings: Tuple[str, ...] = ()
     K: Optional[np.ndarray] = None
     """``(3, 3)`` intrinsics at the input resolution after bundle adjustment."""
+    counts: Optional[dict] = None
+    """How frames registered (:func:`.keyframes.run_keyframe_sfm`)."""
+    seconds: Optional[dict] = None
+    """Wall seconds per step: ``sfm`` (features, matching, mapping, PnP), ``densify``."""
 
 
 def registered_frames(recon: RoomReconstruction) -> np.ndarray:
@@ -213,7 +221,9 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
 
     if f == 1:
         return rotation_only(np.eye(3)[None], "single", "one frame: pose is the room frame, depth unknown")
-    res = run_sfm(rgb, K, dataclasses.replace(config.sfm, refine_focal=refine))
+    t0 = time.perf_counter()
+    res, counts = run_keyframe_sfm(rgb, K, dataclasses.replace(config.sfm, refine_focal=refine), config.keyframes)
+    seconds = {"sfm": time.perf_counter() - t0}
     nreg = int(res.registered.sum())
     need = min(f, max(config.min_registered, int(np.ceil(config.min_registered_share * f))))
     motion = check_rotation_only(res.matches, K, f, min_matches=config.sfm.min_inliers)
@@ -230,7 +240,7 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
         nan = np.full((f, 4, 4), np.nan)
         recon = _result(ids, nan, zeros, K, zeros, none3, none3,
                         np.zeros(0, np.int32), np.zeros(0), dtype)
-        return recon, RoomReport("failed", reason, res.registered, res.support)
+        return recon, RoomReport("failed", reason, res.registered, res.support, counts=counts, seconds=seconds)
     # Room frame: first registered camera; scale: median point depth 1.
     anchor = int(np.argmax(res.registered))
     T = np.linalg.inv(res.cam_to_world[anchor]) @ res.cam_to_world
@@ -243,6 +253,7 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
     pts, sparse = pts / scale, sparse / scale
     room = dataclasses.replace(room, points=pts)
     depth, conf = sparse, (sparse > 0).astype(np.float64)
+    t0 = time.perf_counter()
     if config.densify:
         from .densify import densify_depth
 
@@ -255,6 +266,7 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
             c_s = np.stack([_resize(c, w, h, nearest=True) for c in c_s])
         depth = np.where(sparse > 0, sparse, d_s)
         conf = np.where(sparse > 0, 1.0, np.minimum(c_s, 0.99))
+    seconds["densify"] = time.perf_counter() - t0
     # Points: the triangulated ones, owned by their first observing frame.
     pframe = np.full(len(pts), f, np.int64)
     np.minimum.at(pframe, res.obs_point, res.obs_frame)
@@ -266,7 +278,7 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
         notes.append(f"{f - nreg} of {f} frames did not register (batch indices {missing})")
         warnings.warn(notes[-1], ImageFrontendWarning, stacklevel=2)
     recon = _result(ids, T, depth, res.K, conf, pts, res.colors, pframe, pconf, dtype)
-    return recon, RoomReport("ok", "", res.registered, res.support, tuple(notes), res.K)
+    return recon, RoomReport("ok", "", res.registered, res.support, tuple(notes), res.K, counts, seconds)
 
 
 def _densify_targets(f: int, max_frames: Optional[int], ends: int) -> Optional[np.ndarray]:

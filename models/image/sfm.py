@@ -99,6 +99,12 @@ class SfmResult:
     """Empty when a model was built, else why not."""
     support: float = 0.0
     """:func:`epipolar_support` of the model (0 without one)."""
+    obs_kp: Optional[np.ndarray] = None
+    """``(O,)`` keypoint index of each observation in its frame's ``keypoints``."""
+    keypoints: Optional[list] = None
+    """Per batch frame: ``(n, 2)`` SIFT keypoints (OpenCV pixel centres)."""
+    descriptors: Optional[list] = None
+    """Per batch frame: ``(n, 128)`` float32 SIFT descriptors."""
 
 
 def camera_matrix(width: int, height: int, intrinsics: Optional[np.ndarray] = None,
@@ -165,6 +171,20 @@ def _read_matches(db_path: pathlib.Path, index: Dict[int, int]):
         db.close()
 
 
+def _read_features(db_path: pathlib.Path, index: Dict[int, int], f: int):
+    """Keypoints and descriptors of every batch frame, in batch order."""
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        kps, descs = [np.zeros((0, 2))] * f, [np.zeros((0, 128), np.float32)] * f
+        for iid, k in index.items():
+            kps[k] = db.read_keypoints(iid)[:, :2].astype(np.float64) - 0.5
+            d = db.read_descriptors(iid)
+            descs[k] = np.asarray(getattr(d, "data", d), np.float32).reshape(len(kps[k]), -1)
+        return kps, descs
+    finally:
+        db.close()
+
+
 def run_sfm(images: np.ndarray, K: np.ndarray, options: SfmOptions = SfmOptions()) -> SfmResult:
     """Reconstruct ``(F, H, W, 3)`` uint8 RGB frames with a shared pinhole camera ``K``.
 
@@ -217,11 +237,13 @@ def _run_sfm(images: np.ndarray, K: np.ndarray, options: SfmOptions) -> SfmResul
         index = {im.image_id: names.index(im.name) for im in db.read_all_images()}
         db.close()
         matches = _read_matches(db_path, index)
+        keypoints, descriptors = _read_features(db_path, index, f)
         best: Optional[SfmResult] = None
         for trial in range(max(1, options.trials)):
             recs = pycolmap.incremental_mapping(db_path, img_dir, root / f"sparse{trial}",
                                                 options=_mapper_options(options, trial))
             res = _collect(recs, images, K, index, matches)
+            res.keypoints, res.descriptors = keypoints, descriptors
             res.support = epipolar_support(res)
             if best is None or (res.registered.sum(), res.support) > (best.registered.sum(), best.support):
                 best = res
@@ -291,7 +313,7 @@ def _collect(recs, images: np.ndarray, K: np.ndarray, index: Dict[int, int], mat
     poses = np.full((f, 4, 4), np.nan)
     empty = dict(points=np.zeros((0, 3)), colors=np.zeros((0, 3)), point_error=np.zeros(0),
                  obs_frame=np.zeros(0, np.int64), obs_point=np.zeros(0, np.int64),
-                 obs_xy=np.zeros((0, 2)))
+                 obs_xy=np.zeros((0, 2)), obs_kp=np.zeros(0, np.int64))
     if not recs:
         return SfmResult(reg, poses, K.copy(), matches=matches,
                          reason="no initial image pair with enough matches and parallax", **empty)
@@ -310,11 +332,12 @@ def _collect(recs, images: np.ndarray, K: np.ndarray, index: Dict[int, int], mat
     row = {pid: n for n, pid in enumerate(pids)}
     pts = np.array([rec.points3D[p].xyz for p in pids]).reshape(-1, 3)
     err = np.array([rec.points3D[p].error for p in pids], np.float64)
-    of, op, oxy = [], [], []
+    of, op, oxy, okp = [], [], [], []
     for p in pids:
         for el in rec.points3D[p].track.elements:
             of.append(index[el.image_id])
             op.append(row[p])
+            okp.append(el.point2D_idx)
             oxy.append(rec.images[el.image_id].points2D[el.point2D_idx].xy - 0.5)
     of_a, op_a = np.asarray(of, np.int64), np.asarray(op, np.int64)
     oxy_a = np.asarray(oxy, np.float64).reshape(-1, 2)
@@ -325,4 +348,5 @@ def _collect(recs, images: np.ndarray, K: np.ndarray, index: Dict[int, int], mat
         rgb = images[of_a, px[:, 1], px[:, 0]].astype(np.float64) / 255.0
         counts = np.bincount(op_a, minlength=len(pids))[:, None]
         cols = np.stack([np.bincount(op_a, rgb[:, c], len(pids)) for c in range(3)], 1) / counts
-    return SfmResult(reg, poses, K_ref, pts, cols, err, of_a, op_a, oxy_a, matches)
+    return SfmResult(reg, poses, K_ref, pts, cols, err, of_a, op_a, oxy_a, matches,
+                     obs_kp=np.asarray(okp, np.int64))

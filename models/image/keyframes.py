@@ -1,0 +1,229 @@
+"""Keyframe structure from motion: COLMAP on a few well-spread frames, the rest by PnP.
+
+Incremental SfM over every frame of a room batch spends most of its time in matching
+(all pairs) and in the repeated bundle adjustments of the growing model. Here COLMAP
+(:func:`.sfm.run_sfm`) reconstructs only every ``step``-th frame of the batch (and its
+last); every other frame is then registered against the triangulated points:
+
+1. its SIFT features (COLMAP's extractor, in memory) are matched to the nearest
+   registered frames in time (mutual nearest neighbours with Lowe's ratio, OpenCV);
+2. the matched keypoints that belong to a triangulated point give 2D-3D
+   correspondences, and OpenCV's ``solvePnPRansac`` (AP3P inside RANSAC) followed by a
+   Levenberg-Marquardt refinement on the inliers gives the pose. A registered frame's
+   inliers become its observations (sparse depth), and it joins the frames later
+   frames are matched with, so a camera turning on the spot keeps registering as long
+   as it sees points of the model;
+3. a frame that PnP cannot register but that matches an adjacent registered frame
+   under a pure rotation (every match explained by ``x_b ~ K R K^-1 x_a`` within
+   ``rotation_px``) gets that frame's centre and the rotated orientation. This is the
+   exact model of a camera turning on the spot (the walkthroughs turn in place at each
+   room), and the residual test refuses it wherever the camera moved.
+
+Frames that pass none of these stay unregistered (NaN), never invented. When too few
+keyframes register (for example a batch that only turns, where no keyframe pair has
+parallax) the batch falls back to SfM over every frame.
+
+Pure rotation is degenerate for SfM (nothing to triangulate from) but not for PnP
+against points triangulated from other frames of the batch, which is why this order
+also registers more frames than SfM over all of them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Dict, List, Tuple
+
+import cv2
+import numpy as np
+
+from .motion import fit_rotation
+from .pairs import match_descriptors, sift_features
+from .sfm import SfmOptions, SfmResult, epipolar_support, run_sfm
+
+__all__ = ["KeyframeOptions", "keyframe_indices", "run_keyframe_sfm"]
+
+
+@dataclasses.dataclass(frozen=True)
+class KeyframeOptions:
+    """Settings of :func:`run_keyframe_sfm`."""
+
+    step: int = 3
+    """Every ``step``-th batch frame (and the last) goes to COLMAP; 1: every frame."""
+    min_frames: int = 12
+    """Batches of at most this many frames run SfM on every frame."""
+    neighbours: int = 3
+    """Registered frames (nearest in time) each other frame is matched with."""
+    ratio: float = 0.8
+    reprojection_px: float = 3.0
+    """RANSAC inlier threshold of PnP, pixels."""
+    min_inlier_share: float = 0.3
+    """Share of the 2D-3D correspondences PnP must explain."""
+    rotation_px: float = 1.5
+    """Largest median residual of the pure-rotation model for a rotation-only pose."""
+    rotation_reach: int = 2
+    """Rotation-only poses come from registered frames at most this many frames away."""
+    fallback_share: float = 0.5
+    """Fewer than 3 registered keyframes, or fewer registered frames than this share of
+    the batch in the end: SfM on every frame instead."""
+
+
+def keyframe_indices(num_frames: int, step: int) -> np.ndarray:
+    """Batch indices ``0, step, 2 step, ...`` and the last frame."""
+    idx = np.arange(0, num_frames, max(1, step))
+    return idx if idx[-1] == num_frames - 1 else np.append(idx, num_frames - 1)
+
+
+def _lift(res: SfmResult, kf: np.ndarray, f: int) -> SfmResult:
+    """A keyframe model re-indexed to the ``f`` frames of the batch."""
+    reg = np.zeros(f, bool)
+    reg[kf] = res.registered
+    poses = np.full((f, 4, 4), np.nan)
+    poses[kf] = res.cam_to_world
+    kps: List[np.ndarray] = [np.zeros((0, 2))] * f
+    descs: List[np.ndarray] = [np.zeros((0, 128), np.float32)] * f
+    for n, k in enumerate(kf):
+        if res.keypoints is not None:
+            kps[k], descs[k] = res.keypoints[n], res.descriptors[n]
+    matches = {(int(kf[a]), int(kf[b])): m for (a, b), m in res.matches.items()}
+    return dataclasses.replace(res, registered=reg, cam_to_world=poses, obs_frame=kf[res.obs_frame],
+                               matches=matches, keypoints=kps, descriptors=descs)
+
+
+def _pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, options: KeyframeOptions,
+         min_inliers: int):
+    """Camera-to-model pose and inlier mask, or None."""
+    if len(obj) < max(min_inliers, 6):
+        return None
+    ok, rvec, tvec, inl = cv2.solvePnPRansac(obj, img, K, None, iterationsCount=200,
+                                             reprojectionError=options.reprojection_px,
+                                             confidence=0.999, flags=cv2.SOLVEPNP_AP3P)
+    if not ok or inl is None or len(inl) < min_inliers or len(inl) < options.min_inlier_share * len(obj):
+        return None
+    inl = inl.ravel()
+    rvec, tvec = cv2.solvePnPRefineLM(obj[inl], img[inl], K, None, rvec, tvec)
+    R = cv2.Rodrigues(rvec)[0]
+    proj = (obj @ R.T + tvec.ravel())
+    z = proj[:, 2]
+    uv = (proj @ K.T)[:, :2] / np.where(z > 1e-9, z, 1.0)[:, None]
+    mask = (z > 1e-9) & (np.linalg.norm(uv - img, axis=1) < options.reprojection_px)
+    if mask.sum() < min_inliers or mask.sum() < options.min_inlier_share * len(obj):
+        return None
+    T = np.eye(4)
+    T[:3, :3] = R.T
+    T[:3, 3] = -R.T @ tvec.ravel()
+    return T, mask
+
+
+def run_keyframe_sfm(images: np.ndarray, K: np.ndarray, sfm: SfmOptions = SfmOptions(),
+                     options: KeyframeOptions = KeyframeOptions()) -> Tuple[SfmResult, Dict[str, int]]:
+    """Reconstruct ``(F, H, W, 3)`` uint8 frames; also counts of how frames registered
+    (``keyframes``, ``pnp``, ``rotation``, ``fallback``: 1 when SfM ran on every frame)."""
+    f, h, w, _ = images.shape
+    counts = {"keyframes": 0, "pnp": 0, "rotation": 0, "fallback": 0}
+    if options.step <= 1 or f <= options.min_frames:
+        res = run_sfm(images, K, sfm)
+        counts["keyframes"] = int(res.registered.sum())
+        return res, counts
+    kf = keyframe_indices(f, options.step)
+    res_k = run_sfm(images[kf], K, sfm)
+    if res_k.registered.sum() < 3:
+        return _fallback(images, K, sfm, counts)
+    res = _lift(res_k, kf, f)
+    counts["keyframes"] = int(res.registered.sum())
+    Kr = res.K
+    small = max(h, w) <= sfm.small_side
+    feats = sfm.max_features or (1024 if small else 2048)
+    octave = sfm.first_octave if sfm.first_octave is not None else (0 if small else -1)
+    # keypoint -> point row, per frame with a model
+    kp2pt: Dict[int, np.ndarray] = {}
+    for k in np.flatnonzero(res.registered):
+        arr = np.full(len(res.keypoints[k]), -1, np.int64)
+        sel = res.obs_frame == k
+        arr[res.obs_kp[sel]] = res.obs_point[sel]
+        kp2pt[int(k)] = arr
+    obs_f, obs_p, obs_xy, obs_kp = [res.obs_frame], [res.obs_point], [res.obs_xy], [res.obs_kp]
+    pending = [j for j in range(f) if not res.registered[j]]
+    for j in pending:
+        grey = cv2.cvtColor(images[j], cv2.COLOR_RGB2GRAY)
+        res.keypoints[j], res.descriptors[j] = sift_features(grey, feats, octave)
+    for sweep in (pending, pending[::-1]):
+        for j in sweep:
+            if res.registered[j]:
+                continue
+            near = sorted(kp2pt, key=lambda k: (abs(k - j), k))[:options.neighbours]
+            xy_j = res.keypoints[j]
+            rows, seen = [], set()
+            for k in near:
+                m = match_descriptors(res.descriptors[j], res.descriptors[k], options.ratio)
+                if len(m) == 0:
+                    continue
+                pid = kp2pt[k][m[:, 1]]
+                for (a, b), p in zip(m, pid):
+                    if p >= 0 and a not in seen:
+                        seen.add(a)
+                        rows.append((a, p, k, b))
+            if not rows:
+                continue
+            r = np.asarray(rows, np.int64)
+            got = _pnp(res.points[r[:, 1]].astype(np.float64), xy_j[r[:, 0]].astype(np.float64), Kr,
+                       options, sfm.min_inliers)
+            if got is None:
+                continue
+            T, mask = got
+            r = r[mask]
+            res.registered[j], res.cam_to_world[j] = True, T
+            counts["pnp"] += 1
+            arr = np.full(len(xy_j), -1, np.int64)
+            arr[r[:, 0]] = r[:, 1]
+            kp2pt[j] = arr
+            obs_f.append(np.full(len(r), j, np.int64))
+            obs_p.append(r[:, 1])
+            obs_xy.append(xy_j[r[:, 0]])
+            obs_kp.append(r[:, 0])
+            for k in np.unique(r[:, 2]):
+                s = r[r[:, 2] == k]
+                a, b = (j, int(k)) if j < k else (int(k), j)
+                xa, xb = (xy_j[s[:, 0]], res.keypoints[k][s[:, 3]])
+                res.matches[(a, b)] = (xa, xb) if j < k else (xb, xa)
+    _rotation_bridge(res, Kr, options, sfm.min_inliers, counts)
+    if res.registered.sum() < options.fallback_share * f:
+        return _fallback(images, K, sfm, counts)
+    res = dataclasses.replace(res, obs_frame=np.concatenate(obs_f), obs_point=np.concatenate(obs_p),
+                              obs_xy=np.concatenate(obs_xy), obs_kp=np.concatenate(obs_kp))
+    res.support = epipolar_support(res)
+    return res, counts
+
+
+def _fallback(images: np.ndarray, K: np.ndarray, sfm: SfmOptions, counts: Dict[str, int]):
+    res = run_sfm(images, K, sfm)
+    counts.update(keyframes=int(res.registered.sum()), pnp=0, rotation=0, fallback=1)
+    return res, counts
+
+
+def _rotation_bridge(res: SfmResult, K: np.ndarray, options: KeyframeOptions, min_matches: int,
+                     counts: Dict[str, int]) -> None:
+    """Rotation-only poses for unregistered frames next to registered ones (in place)."""
+    f = len(res.registered)
+    changed = True
+    while changed:
+        changed = False
+        for j in np.flatnonzero(~res.registered):
+            for d in range(1, options.rotation_reach + 1):
+                done = False
+                for n in (j - d, j + d):
+                    if not (0 <= n < f and res.registered[n]) or res.keypoints[n].size == 0:
+                        continue
+                    m = match_descriptors(res.descriptors[n], res.descriptors[j], options.ratio)
+                    if len(m) < min_matches:
+                        continue
+                    R, resid = fit_rotation(K, res.keypoints[n][m[:, 0]], res.keypoints[j][m[:, 1]])
+                    if np.median(resid) > options.rotation_px:
+                        continue
+                    T = res.cam_to_world[n].copy()
+                    T[:3, :3] = T[:3, :3] @ R.T  # R maps rays of n to rays of j
+                    res.registered[j], res.cam_to_world[j] = True, T
+                    counts["rotation"] += 1
+                    changed = done = True
+                    break
+                if done:
+                    break
