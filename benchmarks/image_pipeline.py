@@ -206,6 +206,55 @@ def _stats(vals: List[Optional[float]], worst: str) -> str:
     return f"{v.mean():.3f} ± {v.std():.3f} (median {onp.median(v):.3f}, worst {w:.3f}; {v.size}/{len(vals)})"
 
 
+def front_end_table(per: Dict[int, Dict[str, Dict[str, Any]]], names: List[str]) -> List[str]:
+    """Markdown: one column per front end (mean, spread, worst over the worlds of ``per``,
+    seed -> front end -> :func:`run_front_end`'s dict), then where the image front end's
+    time goes."""
+    lines = ["| metric | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    rows = [("keyframe ATE RMSE (m)", "ate", "max"), ("chamfer (m, mean over rooms)", "chamfer", "max"),
+            ("Hydra room precision", "hydra_p", "min"), ("Hydra room recall", "hydra_r", "min"),
+            ("HOV-SG room precision", "hovsg_p", "min"), ("HOV-SG room recall", "hovsg_r", "min"),
+            ("registered-frame share", "registered", "min"), ("room ATE / room diagonal (median)", "room_ate_share", "max"),
+            ("rooms in the map", "live_rooms", "min"), ("failed rooms", "failed_rooms", "max"),
+            ("frames/s (front end + mapper), wall", "fps", "min"),
+            ("frames/s (front end + mapper), CPU time", "cpu_fps", "min"),
+            ("load average during the run (1 min, at its end)", "load", "max")]
+    for label, key, worst in rows:
+        lines.append(f"| {label} | " + " | ".join(_stats([per[s][n].get(key) for s in per if n in per[s]], worst)
+                                                  for n in names) + " |")
+    lines.append("")
+    lines.append("Entries: mean ± standard deviation (median, worst; worlds with a value / worlds). X: no value.")
+    staged = [per[s_]["image"] for s_ in per if "image" in per[s_] and per[s_]["image"].get("stages")]
+    if staged:
+        frames = sum(r["frames"] for r in staged)
+        keys = list(staged[0]["stages"])
+        lines += ["", "Where the image front end's wall time goes (all worlds together; ms per stream frame):", "",
+                  "| stage | ms per frame | share |", "|---|---|---|"]
+        total = sum(r["seconds"] for r in staged)
+        for k in keys:
+            v = sum(r["stages"].get(k, 0.0) for r in staged)
+            lines.append(f"| {k} | {1000 * v / frames:.0f} | {100 * v / total:.0f} % |")
+        lines.append(f"| total | {1000 * total / frames:.0f} | 100 % |")
+        counts: Dict[str, int] = {}
+        for r in staged:
+            for k, v in r.get("counts", {}).items():
+                counts[k] = counts.get(k, 0) + v
+        lines += ["", "sfm and densify are parts of reconstruct. How batch frames registered: "
+                  + ", ".join(f"{k} {v}" for k, v in counts.items()) + " (fallback: batches reconstructed "
+                  "by SfM over every frame)."]
+    return lines
+
+
+def _report(argv: Optional[List[str]], args: argparse.Namespace, per: Dict[int, Dict[str, Dict[str, Any]]],
+            names: List[str]) -> str:
+    load = open("/proc/loadavg").read().split()[:3] if os.path.exists("/proc/loadavg") else ["?"] * 3
+    lines = [f"Command: `python benchmarks/image_pipeline.py {' '.join(argv if argv is not None else sys.argv[1:])}`",
+             f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores (shared), load average at the end "
+             f"{' '.join(load)}; {len(per)} of {args.scenes} SIMULATED worlds of {args.rooms} rooms done, "
+             f"{args.width}x{args.height}, {args.fps:g} fps.", ""]
+    return "\n".join(lines + front_end_table(per, names))
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenes", type=int, default=2)
@@ -234,46 +283,11 @@ def main(argv: Optional[List[str]] = None) -> int:
             per[seed][name] = r
             print(f"seed {seed} {name}: " + ", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}"
                                                      for k, v in r.items()), flush=True)
-    load = open("/proc/loadavg").read().split()[:3] if os.path.exists("/proc/loadavg") else ["?"] * 3
-    lines = [f"Command: `python benchmarks/image_pipeline.py {' '.join(argv if argv is not None else sys.argv[1:])}`",
-             f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores (shared), load average at the end "
-             f"{' '.join(load)}; {args.scenes} SIMULATED worlds of {args.rooms} rooms, {args.width}x{args.height}, "
-             f"{args.fps:g} fps.", "",
-             "| metric | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
-    rows = [("keyframe ATE RMSE (m)", "ate", "max"), ("chamfer (m, mean over rooms)", "chamfer", "max"),
-            ("Hydra room precision", "hydra_p", "min"), ("Hydra room recall", "hydra_r", "min"),
-            ("HOV-SG room precision", "hovsg_p", "min"), ("HOV-SG room recall", "hovsg_r", "min"),
-            ("registered-frame share", "registered", "min"), ("room ATE / room diagonal (median)", "room_ate_share", "max"),
-            ("rooms in the map", "live_rooms", "min"), ("failed rooms", "failed_rooms", "max"),
-            ("frames/s (front end + mapper), wall", "fps", "min"),
-            ("frames/s (front end + mapper), CPU time", "cpu_fps", "min"),
-            ("load average during the run (1 min, at its end)", "load", "max")]
-    for label, key, worst in rows:
-        lines.append(f"| {label} | " + " | ".join(_stats([per[s][n].get(key) for s in per], worst) for n in names) + " |")
-    lines.append("")
-    lines.append("Entries: mean ± standard deviation (median, worst; worlds with a value / worlds). X: no value.")
-    staged = [per[s_]["image"] for s_ in per if "image" in per[s_] and per[s_]["image"].get("stages")]
-    if staged:
-        frames = sum(r["frames"] for r in staged)
-        keys = list(staged[0]["stages"])
-        lines += ["", "Where the image front end's wall time goes (all worlds together; ms per stream frame):", "",
-                  "| stage | ms per frame | share |", "|---|---|---|"]
-        total = sum(r["seconds"] for r in staged)
-        for k in keys:
-            v = sum(r["stages"].get(k, 0.0) for r in staged)
-            lines.append(f"| {k} | {1000 * v / frames:.0f} | {100 * v / total:.0f} % |")
-        lines.append(f"| total | {1000 * total / frames:.0f} | 100 % |")
-        counts: Dict[str, int] = {}
-        for r in staged:
-            for k, v in r.get("counts", {}).items():
-                counts[k] = counts.get(k, 0) + v
-        lines += ["", "sfm and densify are parts of reconstruct. How batch frames registered: "
-                  + ", ".join(f"{k} {v}" for k, v in counts.items()) + " (fallback: batches reconstructed "
-                  "by SfM over every frame)."]
-    text = "\n".join(lines)
+        # The report is rewritten after every world, so a stopped run keeps what it measured.
+        text = _report(argv, args, per, names)
+        if args.out:
+            Path(args.out).write_text(text + "\n", encoding="utf-8")
     print(text)
-    if args.out:
-        Path(args.out).write_text(text + "\n", encoding="utf-8")
     return 0
 
 

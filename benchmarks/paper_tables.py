@@ -449,6 +449,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--quick", action="store_true",
                    help="quality preset for many worlds: 2 fps, 64x48, 128-texel textures, no GT variant, no "
                         "batch-size runs, no OpenLex3D")
+    p.add_argument("--front-ends", default="",
+                   help="also map each world with these front ends side by side (e.g. image,simulated: the "
+                        "front-end column; rooms mode, loop closure, objects off; see image_pipeline.py)")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "paper_tables.md"))
     args = p.parse_args(argv)
     if args.quick:
@@ -501,6 +504,11 @@ def main(argv: Optional[List[str]] = None) -> int:
             except Exception as err:
                 traceback.print_exc()
                 info.setdefault("metric_errors", []).append(f"{k}: {type(err).__name__}: {err}")
+        if args.front_ends:
+            from image_pipeline import run_front_end
+
+            fe_base = dataclasses.replace(base, lift_objects=False)
+            info["front_ends"] = {n: run_front_end(sc, n, fe_base) for n in args.front_ends.split(",")}
         info["seconds"] = time.perf_counter() - t0
         per[seed] = info
         # Free the frames of this scene before the next one.
@@ -729,6 +737,18 @@ def render_markdown(args, seeds, per, command, wall) -> List[str]:
                "segment is, two batch sizes give the same segment batches. Loop-closure merges re-reconstruct the "
                "union of two rooms' batch frames (the mapper's choice; it may exceed the batch size, see "
                "'largest batch'), so batch sizes still differ through merges."]
+
+    if args.front_ends:
+        from image_pipeline import front_end_table
+
+        names = args.front_ends.split(",")
+        md += ["", "## Front ends: image-only and simulated", "",
+               "The same rendered frames mapped by each front end with the same mapper (rooms mode, loop "
+               "closure, objects off). `image`: COLMAP on keyframes of each room batch (at most 24 frames), "
+               "the other frames by PnP, plane-sweep depth, pixel-novelty room cues, from the pixels and the "
+               "camera intrinsics alone; `simulated`: ground truth with model-like noise, batch 60. "
+               + SIMULATED_NOTE, ""]
+        md += front_end_table({s: per[s]["front_ends"] for s in seeds}, names)
 
     # Table VIII runtime
     md += ["", "## Runtime per stage (Table VIII shape)", "",

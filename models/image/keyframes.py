@@ -58,8 +58,12 @@ class KeyframeOptions:
     """RANSAC inlier threshold of PnP, pixels."""
     min_inlier_share: float = 0.3
     """Share of the 2D-3D correspondences PnP must explain."""
-    rotation_px: float = 1.5
+    rotation_px: float = 1.0
     """Largest median residual of the pure-rotation model for a rotation-only pose."""
+    rotation_p90_px: float = 2.0
+    """Largest 90th-percentile residual of that model (a sideways step of a few
+    centimetres passes, one of 25 cm at 3-6 m does not: with 0.4 px keypoint noise at
+    f = 160 px its residuals are 1.5 px median, 3.1 px at the 90th percentile)."""
     rotation_reach: int = 2
     """Rotation-only poses come from registered frames at most this many frames away."""
     fallback_share: float = 0.5
@@ -217,7 +221,8 @@ def _rotation_bridge(res: SfmResult, K: np.ndarray, options: KeyframeOptions, mi
                     if len(m) < min_matches:
                         continue
                     R, resid = fit_rotation(K, res.keypoints[n][m[:, 0]], res.keypoints[j][m[:, 1]])
-                    if np.median(resid) > options.rotation_px:
+                    if (np.median(resid) > options.rotation_px
+                            or np.percentile(resid, 90) > options.rotation_p90_px):
                         continue
                     T = res.cam_to_world[n].copy()
                     T[:3, :3] = T[:3, :3] @ R.T  # R maps rays of n to rays of j

@@ -188,10 +188,11 @@ def _read_features(db_path: pathlib.Path, index: Dict[int, int], f: int):
 def run_sfm(images: np.ndarray, K: np.ndarray, options: SfmOptions = SfmOptions()) -> SfmResult:
     """Reconstruct ``(F, H, W, 3)`` uint8 RGB frames with a shared pinhole camera ``K``.
 
-    COLMAP's progress log is kept to warnings and errors during the call.
+    COLMAP's log is kept to errors during the call (its bundle adjustments warn about
+    every rank-deficient step of a small model, which says nothing to a user).
     """
     level = pycolmap.logging.minloglevel
-    pycolmap.logging.minloglevel = max(level, 1)
+    pycolmap.logging.minloglevel = max(level, 2)
     try:
         return _run_sfm(images, K, options)
     finally:

@@ -1,0 +1,86 @@
+"""Keyframe registration of the image front-end: PnP against model points, rotation-only poses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pycolmap", reason="the image front-end needs the 'image' extra (pycolmap)")
+
+from models.image.keyframes import KeyframeOptions, _pnp, _rotation_bridge, keyframe_indices  # noqa: E402
+from models.image.sfm import SfmResult  # noqa: E402
+
+K = np.array([[160.0, 0, 159.5], [0, 160.0, 119.5], [0, 0, 1]])
+
+
+def _rot_y(deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    return np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+
+
+def _project(X: np.ndarray, T_wc: np.ndarray) -> np.ndarray:
+    T_cw = np.linalg.inv(T_wc)
+    p = (X @ T_cw[:3, :3].T + T_cw[:3, 3]) @ K.T
+    return p[:, :2] / p[:, 2:]
+
+
+def _scene(n: int = 300, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return np.c_[rng.uniform(-2, 2, n), rng.uniform(-1.5, 1.5, n), rng.uniform(3, 6, n)]
+
+
+def test_keyframes_are_every_step_th_frame_and_the_last():
+    assert keyframe_indices(10, 3).tolist() == [0, 3, 6, 9]
+    assert keyframe_indices(11, 3).tolist() == [0, 3, 6, 9, 10]
+    assert keyframe_indices(4, 1).tolist() == [0, 1, 2, 3]
+
+
+def test_pnp_recovers_the_pose_and_rejects_outliers():
+    X = _scene()
+    T = np.eye(4)
+    T[:3, :3] = _rot_y(12.0)
+    T[:3, 3] = [0.3, -0.1, 0.2]
+    uv = _project(X, T) + np.random.default_rng(1).normal(0, 0.3, (len(X), 2))
+    uv[:60] += np.random.default_rng(2).uniform(20, 60, (60, 2))  # 20 % gross outliers
+    got = _pnp(X, uv, K, KeyframeOptions(), 15)
+    assert got is not None
+    T_est, mask = got
+    assert np.abs(T_est[:3, 3] - T[:3, 3]).max() < 0.02
+    assert np.abs(T_est[:3, :3] - T[:3, :3]).max() < 0.005
+    assert not mask[:60].any() and mask[60:].mean() > 0.95
+    # Correspondences that no camera explains give no pose.
+    rng = np.random.default_rng(3)
+    assert _pnp(X, rng.uniform(0, 320, (len(X), 2)), K, KeyframeOptions(), 15) is None
+
+
+def _two_frames(second_centre: np.ndarray, turn_deg: float = 15.0):
+    X = _scene(400)
+    T0 = np.eye(4)
+    T1 = np.eye(4)
+    T1[:3, :3] = _rot_y(turn_deg)
+    T1[:3, 3] = second_centre
+    uv0, uv1 = _project(X, T0), _project(X, T1)
+    ok = (uv0 >= 0).all(1) & (uv0 < [320, 240]).all(1) & (uv1 >= 0).all(1) & (uv1 < [320, 240]).all(1)
+    desc = np.random.default_rng(4).normal(size=(ok.sum(), 128)).astype(np.float32)
+    uv1 = uv1 + np.random.default_rng(5).normal(0, 0.4, uv1.shape)  # keypoint noise
+    res = SfmResult(registered=np.array([True, False]), cam_to_world=np.stack([T0, np.full((4, 4), np.nan)]),
+                    K=K, points=np.zeros((0, 3)), colors=np.zeros((0, 3)), point_error=np.zeros(0),
+                    obs_frame=np.zeros(0, np.int64), obs_point=np.zeros(0, np.int64), obs_xy=np.zeros((0, 2)),
+                    matches={}, keypoints=[uv0[ok], uv1[ok]], descriptors=[desc, desc.copy()])
+    return res, T1
+
+
+def test_a_camera_turning_on_the_spot_gets_a_rotation_only_pose():
+    res, T1 = _two_frames(np.zeros(3))
+    counts = {"rotation": 0}
+    _rotation_bridge(res, K, KeyframeOptions(), 15, counts)
+    assert res.registered[1] and counts["rotation"] == 1
+    np.testing.assert_allclose(res.cam_to_world[1], T1, atol=2e-3)
+
+
+def test_a_camera_that_moved_gets_no_rotation_only_pose():
+    res, _ = _two_frames(np.array([0.25, 0.0, 0.0]))
+    counts = {"rotation": 0}
+    _rotation_bridge(res, K, KeyframeOptions(), 15, counts)
+    assert not res.registered[1] and counts["rotation"] == 0
+    assert np.isnan(res.cam_to_world[1]).all()
