@@ -255,6 +255,58 @@ def _report(argv: Optional[List[str]], args: argparse.Namespace, per: Dict[int, 
     return "\n".join(lines + front_end_table(per, names))
 
 
+def profile_batches(scene: Any, count: int, size: int = IMAGE_BATCH) -> List[str]:
+    """Markdown: the reconstructor on ``count`` windows of ``size`` consecutive frames of
+    one world, SfM on every frame with 8 densified frames (``all frames``) against the
+    defaults (``keyframes``), alternating in one process; wall and CPU seconds per step."""
+    from models.image.keyframes import KeyframeOptions
+    from models.image.reconstructor import ImageFrontendConfig, reconstruct_room
+
+    c = scene.seq.camera
+    k4 = (c.fx, c.fy, c.cx, c.cy)
+    configs = {"all frames": ImageFrontendConfig(intrinsics=k4, keyframes=KeyframeOptions(step=1),
+                                                 densify_max_frames=8, densify_ends=3),
+               "keyframes": ImageFrontendConfig(intrinsics=k4)}
+    n = scene.images.shape[0]
+    starts = onp.linspace(0, n - size, count).round().astype(int)
+    warm = scene.images[starts[0]:starts[0] + size]
+    for cfg in configs.values():  # compile the plane sweep once outside the timings
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            reconstruct_room(warm, onp.arange(size), cfg)
+    rows: Dict[str, List[Dict[str, float]]] = {k: [] for k in configs}
+    loads = []
+    for s0 in starts:
+        ids = onp.arange(s0, s0 + size)
+        for name, cfg in configs.items():
+            t0, c0 = time.perf_counter(), time.process_time()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                recon, rep = reconstruct_room(scene.images[ids], ids, cfg)
+            T = onp.asarray(recon.poses.as_matrix())
+            ok = onp.isfinite(T).all(axis=(1, 2))
+            entry = dict(rep.seconds or {}, wall=time.perf_counter() - t0, cpu=time.process_time() - c0,
+                         registered=float(ok.mean()))
+            gt = scene.walk.poses_c2w[ids]
+            entry["ate"] = _sim3_rmse(T[ok, :3, 3], gt[ok, :3, 3]) if ok.sum() >= 3 else onp.nan
+            rows[name].append(entry)
+        loads.append(_load())
+    keys = ["wall", "cpu", "features", "matching", "mapping", "pnp", "densify", "registered", "ate"]
+    labels = {"wall": "wall s per batch", "cpu": "CPU s per batch", "features": "features (SIFT) s",
+              "matching": "matching s", "mapping": "COLMAP mapping and BA s", "pnp": "PnP and rotation poses s",
+              "densify": "plane sweep s", "registered": "registered share", "ate": "camera-path RMSE after Sim(3) (m)"}
+    out = [f"Reconstructor on {count} windows of {size} consecutive frames of world {scene.seed} "
+           f"({n} frames), medians over windows; both settings alternate in one process. Load average "
+           f"{min(loads):.1f}-{max(loads):.1f}.", "",
+           "| per batch | " + " | ".join(configs) + " | ratio |", "|---|---|---|---|"]
+    for k in keys:
+        med = [float(onp.nanmedian([r.get(k, 0.0) for r in rows[name]])) for name in configs]
+        ratio = f"{med[1] / med[0]:.2f}" if med[0] > 0 and k not in ("registered", "ate") else ""
+        nd = 3 if k in ("registered", "ate") else 2
+        out.append(f"| {labels[k]} | " + " | ".join(f"{v:.{nd}f}" for v in med) + f" | {ratio} |")
+    return out
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenes", type=int, default=2)
@@ -267,12 +319,20 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--front-ends", default="image,simulated")
     p.add_argument("--out", default=None, help="write the markdown report here too")
     p.add_argument("--scene-cache", default=None, help="keep rendered worlds here (pickles) for reruns")
+    p.add_argument("--profile-batches", type=int, default=0,
+                   help="only profile the reconstructor on this many 24-frame windows of the first world")
     args = p.parse_args(argv)
     if args.quick:
         args.scenes, args.rooms = 2, 3
     args.revisits, args.texture_size, args.gt_points, args.openlex3d_density = 1, 256, 60_000, 20.0
     base = MapperConfig(persistence=max(3, round(1.3 * args.fps)), min_room_length=max(10, round(4.2 * args.fps)),
                         exit_persistence=max(2, round(0.8 * args.fps)), lift_objects=False)
+    if args.profile_batches:
+        text = "\n".join(profile_batches(_cached_scene(args.first_seed, args), args.profile_batches))
+        print(text)
+        if args.out:
+            Path(args.out).write_text(text + "\n", encoding="utf-8")
+        return 0
     names = args.front_ends.split(",")
     per: Dict[int, Dict[str, Dict[str, Any]]] = {}
     for seed in range(args.first_seed, args.first_seed + args.scenes):

@@ -22,7 +22,12 @@ and the angle ``a`` chosen so that the transition probability is exactly
 the frames a few steps back. Novelty is measured against a *lagged* window (frames
 ``lag + 1 .. lag + window`` before), so it stays high for about ``lag`` frames after
 entering a new space, long enough for the hysteresis' persistence, and falls once the
-window has filled with the new room. The descriptor part carries the appearance into
+window has filled with the new room. The window is long (40 frames after a lag of 10):
+a camera turning on the spot inside a room sees a new direction every frame, and a
+short window would call every turn a new room; 40 frames hold a whole turn. On the
+rendered walkthroughs of one world (3 fps; not one of the evaluation worlds' seeds)
+runs of 4 frames above the threshold inside rooms went from 34 to 9 against lag 6 /
+window 12, and the room changes with such a run near them from 7 to 8 of 12. The descriptor part carries the appearance into
 the mapper's loop-closure candidates (cosine of frame features against ``tau_s``); the
 cue part changes those cosines by at most ``w^2``. Candidates are then verified
 geometrically by the mapper, as in the paper.
@@ -73,7 +78,7 @@ class NoveltyCueEncoder:
     name = "image-novelty"
     simulated = False
 
-    def __init__(self, lag: int = 6, window: int = 12, threshold: float = 0.07, sharpness: float = 60.0,
+    def __init__(self, lag: int = 10, window: int = 40, threshold: float = 0.07, sharpness: float = 60.0,
                  weight: float = 0.25, temperature: float = DEFAULT_TEMPERATURE,
                  transition_prompts: Sequence[str] = DEFAULT_TRANSITION_PROMPTS) -> None:
         if lag < 0 or window < 1:

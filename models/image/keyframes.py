@@ -31,14 +31,14 @@ also registers more frames than SfM over all of them.
 from __future__ import annotations
 
 import dataclasses
-from typing import Dict, List, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import cv2
 import numpy as np
 
 from .motion import fit_rotation
 from .pairs import match_descriptors, sift_features
-from .sfm import SfmOptions, SfmResult, epipolar_support, run_sfm
+from .sfm import SfmOptions, SfmResult, epipolar_support, run_sfm, timed
 
 __all__ = ["KeyframeOptions", "keyframe_indices", "run_keyframe_sfm"]
 
@@ -119,19 +119,24 @@ def _pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, options: KeyframeOptio
 
 
 def run_keyframe_sfm(images: np.ndarray, K: np.ndarray, sfm: SfmOptions = SfmOptions(),
-                     options: KeyframeOptions = KeyframeOptions()) -> Tuple[SfmResult, Dict[str, int]]:
+                     options: KeyframeOptions = KeyframeOptions(),
+                     seconds: Optional[Dict[str, float]] = None) -> Tuple[SfmResult, Dict[str, int]]:
     """Reconstruct ``(F, H, W, 3)`` uint8 frames; also counts of how frames registered
-    (``keyframes``, ``pnp``, ``rotation``, ``fallback``: 1 when SfM ran on every frame)."""
+    (``keyframes``, ``pnp``, ``rotation``, ``fallback``: 1 when SfM ran on every frame).
+
+    ``seconds`` (optional) accumulates wall time per step as :func:`.sfm.run_sfm` does,
+    plus ``pnp`` (PnP and rotation-only poses); the other frames' SIFT counts as
+    ``features`` and their descriptor matching as ``matching``."""
     f, h, w, _ = images.shape
     counts = {"keyframes": 0, "pnp": 0, "rotation": 0, "fallback": 0}
     if options.step <= 1 or f <= options.min_frames:
-        res = run_sfm(images, K, sfm)
+        res = run_sfm(images, K, sfm, seconds)
         counts["keyframes"] = int(res.registered.sum())
         return res, counts
     kf = keyframe_indices(f, options.step)
-    res_k = run_sfm(images[kf], K, sfm)
+    res_k = run_sfm(images[kf], K, sfm, seconds)
     if res_k.registered.sum() < 3:
-        return _fallback(images, K, sfm, counts)
+        return _fallback(images, K, sfm, counts, seconds)
     res = _lift(res_k, kf, f)
     counts["keyframes"] = int(res.registered.sum())
     Kr = res.K
@@ -147,9 +152,10 @@ def run_keyframe_sfm(images: np.ndarray, K: np.ndarray, sfm: SfmOptions = SfmOpt
         kp2pt[int(k)] = arr
     obs_f, obs_p, obs_xy, obs_kp = [res.obs_frame], [res.obs_point], [res.obs_xy], [res.obs_kp]
     pending = [j for j in range(f) if not res.registered[j]]
-    for j in pending:
-        grey = cv2.cvtColor(images[j], cv2.COLOR_RGB2GRAY)
-        res.keypoints[j], res.descriptors[j] = sift_features(grey, feats, octave)
+    with timed(seconds, "features"):
+        for j in pending:
+            grey = cv2.cvtColor(images[j], cv2.COLOR_RGB2GRAY)
+            res.keypoints[j], res.descriptors[j] = sift_features(grey, feats, octave)
     for sweep in (pending, pending[::-1]):
         for j in sweep:
             if res.registered[j]:
@@ -158,7 +164,8 @@ def run_keyframe_sfm(images: np.ndarray, K: np.ndarray, sfm: SfmOptions = SfmOpt
             xy_j = res.keypoints[j]
             rows, seen = [], set()
             for k in near:
-                m = match_descriptors(res.descriptors[j], res.descriptors[k], options.ratio)
+                with timed(seconds, "matching"):
+                    m = match_descriptors(res.descriptors[j], res.descriptors[k], options.ratio)
                 if len(m) == 0:
                     continue
                 pid = kp2pt[k][m[:, 1]]
@@ -169,8 +176,9 @@ def run_keyframe_sfm(images: np.ndarray, K: np.ndarray, sfm: SfmOptions = SfmOpt
             if not rows:
                 continue
             r = np.asarray(rows, np.int64)
-            got = _pnp(res.points[r[:, 1]].astype(np.float64), xy_j[r[:, 0]].astype(np.float64), Kr,
-                       options, sfm.min_inliers)
+            with timed(seconds, "pnp"):
+                    got = _pnp(res.points[r[:, 1]].astype(np.float64), xy_j[r[:, 0]].astype(np.float64), Kr,
+                           options, sfm.min_inliers)
             if got is None:
                 continue
             T, mask = got
@@ -189,17 +197,19 @@ def run_keyframe_sfm(images: np.ndarray, K: np.ndarray, sfm: SfmOptions = SfmOpt
                 a, b = (j, int(k)) if j < k else (int(k), j)
                 xa, xb = (xy_j[s[:, 0]], res.keypoints[k][s[:, 3]])
                 res.matches[(a, b)] = (xa, xb) if j < k else (xb, xa)
-    _rotation_bridge(res, Kr, options, sfm.min_inliers, counts)
+    with timed(seconds, "pnp"):
+        _rotation_bridge(res, Kr, options, sfm.min_inliers, counts)
     if res.registered.sum() < options.fallback_share * f:
-        return _fallback(images, K, sfm, counts)
+        return _fallback(images, K, sfm, counts, seconds)
     res = dataclasses.replace(res, obs_frame=np.concatenate(obs_f), obs_point=np.concatenate(obs_p),
                               obs_xy=np.concatenate(obs_xy), obs_kp=np.concatenate(obs_kp))
     res.support = epipolar_support(res)
     return res, counts
 
 
-def _fallback(images: np.ndarray, K: np.ndarray, sfm: SfmOptions, counts: Dict[str, int]):
-    res = run_sfm(images, K, sfm)
+def _fallback(images: np.ndarray, K: np.ndarray, sfm: SfmOptions, counts: Dict[str, int],
+              seconds: Optional[Dict[str, float]]):
+    res = run_sfm(images, K, sfm, seconds)
     counts.update(keyframes=int(res.registered.sum()), pnp=0, rotation=0, fallback=1)
     return res, counts
 

@@ -121,7 +121,8 @@ class RoomReport:
     counts: Optional[dict] = None
     """How frames registered (:func:`.keyframes.run_keyframe_sfm`)."""
     seconds: Optional[dict] = None
-    """Wall seconds per step: ``sfm`` (features, matching, mapping, PnP), ``densify``."""
+    """Wall seconds per step: ``sfm`` (all of structure from motion), and its parts
+    ``features``, ``matching``, ``mapping``, ``pnp``; then ``densify``."""
 
 
 def registered_frames(recon: RoomReconstruction) -> np.ndarray:
@@ -222,8 +223,10 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
     if f == 1:
         return rotation_only(np.eye(3)[None], "single", "one frame: pose is the room frame, depth unknown")
     t0 = time.perf_counter()
-    res, counts = run_keyframe_sfm(rgb, K, dataclasses.replace(config.sfm, refine_focal=refine), config.keyframes)
-    seconds = {"sfm": time.perf_counter() - t0}
+    seconds: dict = {}
+    res, counts = run_keyframe_sfm(rgb, K, dataclasses.replace(config.sfm, refine_focal=refine), config.keyframes,
+                                   seconds)
+    seconds["sfm"] = time.perf_counter() - t0
     nreg = int(res.registered.sum())
     need = min(f, max(config.min_registered, int(np.ceil(config.min_registered_share * f))))
     motion = check_rotation_only(res.matches, K, f, min_matches=config.sfm.min_inliers)

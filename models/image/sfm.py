@@ -18,16 +18,18 @@ process (a zlib symbol clash); the other order is safe.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import pathlib
 import tempfile
-from typing import Dict, Optional, Tuple
+import time
+from typing import Dict, Iterator, Optional, Tuple
 
 import cv2  # noqa: F401  (must come before pycolmap, see the module docstring)
 import numpy as np
 import pycolmap
 
-__all__ = ["SfmOptions", "SfmResult", "camera_matrix", "epipolar_support", "run_sfm"]
+__all__ = ["SfmOptions", "SfmResult", "camera_matrix", "epipolar_support", "run_sfm", "timed"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -185,8 +187,31 @@ def _read_features(db_path: pathlib.Path, index: Dict[int, int], f: int):
         db.close()
 
 
-def run_sfm(images: np.ndarray, K: np.ndarray, options: SfmOptions = SfmOptions()) -> SfmResult:
+@contextlib.contextmanager
+def timed(seconds: Optional[Dict[str, float]], name: str) -> Iterator[None]:
+    """Add the wall seconds of the block to ``seconds[name]`` (nothing when None)."""
+    t0 = time.perf_counter()
+    try:
+        yield
+    finally:
+        _lap(seconds, name, t0)
+
+
+def _lap(seconds: Optional[Dict[str, float]], name: str, t0: float) -> float:
+    """Add the wall seconds since ``t0`` to ``seconds[name]``; returns now."""
+    now = time.perf_counter()
+    if seconds is not None:
+        seconds[name] = seconds.get(name, 0.0) + now - t0
+    return now
+
+
+def run_sfm(images: np.ndarray, K: np.ndarray, options: SfmOptions = SfmOptions(),
+            seconds: Optional[Dict[str, float]] = None) -> SfmResult:
     """Reconstruct ``(F, H, W, 3)`` uint8 RGB frames with a shared pinhole camera ``K``.
+
+    ``seconds`` (optional) accumulates wall time per step: ``features`` (PNG writing and
+    SIFT), ``matching`` (with geometric verification) and ``mapping`` (incremental
+    registration, triangulation and bundle adjustment).
 
     COLMAP's log is kept to errors during the call (its bundle adjustments warn about
     every rank-deficient step of a small model, which says nothing to a user).
@@ -194,12 +219,13 @@ def run_sfm(images: np.ndarray, K: np.ndarray, options: SfmOptions = SfmOptions(
     level = pycolmap.logging.minloglevel
     pycolmap.logging.minloglevel = max(level, 2)
     try:
-        return _run_sfm(images, K, options)
+        return _run_sfm(images, K, options, seconds)
     finally:
         pycolmap.logging.minloglevel = level
 
 
-def _run_sfm(images: np.ndarray, K: np.ndarray, options: SfmOptions) -> SfmResult:
+def _run_sfm(images: np.ndarray, K: np.ndarray, options: SfmOptions,
+             seconds: Optional[Dict[str, float]] = None) -> SfmResult:
     f, h, w, _ = images.shape
     model, params = _camera_spec(K)
     with tempfile.TemporaryDirectory(prefix="lexisg-sfm-") as tmp:
@@ -207,6 +233,7 @@ def _run_sfm(images: np.ndarray, K: np.ndarray, options: SfmOptions) -> SfmResul
         img_dir = root / "images"
         img_dir.mkdir()
         names = [f"{k:05d}.png" for k in range(f)]
+        t0 = time.perf_counter()
         for name, im in zip(names, images):
             cv2.imwrite(str(img_dir / name), _prepare(im, options.equalize))
         db_path = root / "database.db"
@@ -221,6 +248,7 @@ def _run_sfm(images: np.ndarray, K: np.ndarray, options: SfmOptions) -> SfmResul
         pycolmap.extract_features(db_path, img_dir, image_names=names,
                                   camera_mode=pycolmap.CameraMode.SINGLE,
                                   reader_options=reader, extraction_options=extract, device=cpu)
+        t0 = _lap(seconds, "features", t0)
         matching = pycolmap.FeatureMatchingOptions()
         matching.num_threads = options.num_threads
         verify = pycolmap.TwoViewGeometryOptions()
@@ -239,10 +267,12 @@ def _run_sfm(images: np.ndarray, K: np.ndarray, options: SfmOptions) -> SfmResul
         db.close()
         matches = _read_matches(db_path, index)
         keypoints, descriptors = _read_features(db_path, index, f)
+        _lap(seconds, "matching", t0)
         best: Optional[SfmResult] = None
         for trial in range(max(1, options.trials)):
-            recs = pycolmap.incremental_mapping(db_path, img_dir, root / f"sparse{trial}",
-                                                options=_mapper_options(options, trial))
+            with timed(seconds, "mapping"):
+                recs = pycolmap.incremental_mapping(db_path, img_dir, root / f"sparse{trial}",
+                                                    options=_mapper_options(options, trial))
             res = _collect(recs, images, K, index, matches)
             res.keypoints, res.descriptors = keypoints, descriptors
             res.support = epipolar_support(res)
