@@ -84,3 +84,35 @@ def test_a_camera_that_moved_gets_no_rotation_only_pose():
     _rotation_bridge(res, K, KeyframeOptions(), 15, counts)
     assert not res.registered[1] and counts["rotation"] == 0
     assert np.isnan(res.cam_to_world[1]).all()
+
+
+def _texture(h: int = 240, w: int = 320, seed: int = 0) -> np.ndarray:
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    img = np.zeros((h, w), np.float32)
+    for sigma in (1.5, 4.0, 10.0):
+        img += cv2.GaussianBlur(rng.normal(size=(h, w)).astype(np.float32), (0, 0), sigma) * sigma
+    img = (img - img.min()) / (img.max() - img.min()) * 255
+    return np.repeat(img.astype(np.uint8)[..., None], 3, axis=2)
+
+
+def test_a_pair_that_only_turned_gets_its_rotation_and_no_translation():
+    import cv2
+
+    from models.image.pairs import DepthCache, estimate_pairs
+
+    p = _texture()
+    R = _rot_y(8.0)
+    H = K @ R @ np.linalg.inv(K)  # pixels of p -> pixels of q under X_q = R X_p
+    q = cv2.warpPerspective(p, H, (320, 240), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    cache = DepthCache()
+    for im in (p, q):
+        cache.put(im, np.full((240, 320), 2.0), np.ones((240, 320)), K, K)
+    est, reasons = estimate_pairs(p[None], q[None], cache)
+    assert bool(np.asarray(est.valid)[0]), reasons
+    T = np.asarray(est.T_pq.as_matrix())[0]
+    s = np.cbrt(np.linalg.det(T[:3, :3]))
+    assert abs(s - 1) < 0.05
+    assert np.abs(T[:3, :3] / s - R.T).max() < 0.01
+    assert np.abs(T[:3, 3]).max() < 1e-9

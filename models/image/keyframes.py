@@ -40,7 +40,7 @@ from .motion import fit_rotation
 from .pairs import match_descriptors, sift_features
 from .sfm import SfmOptions, SfmResult, epipolar_support, run_sfm, timed
 
-__all__ = ["KeyframeOptions", "keyframe_indices", "run_keyframe_sfm"]
+__all__ = ["KeyframeOptions", "consecutive_matches", "keyframe_indices", "run_keyframe_sfm", "uses_keyframes"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,6 +69,33 @@ class KeyframeOptions:
     fallback_share: float = 0.5
     """Fewer than 3 registered keyframes, or fewer registered frames than this share of
     the batch in the end: SfM on every frame instead."""
+
+
+def uses_keyframes(num_frames: int, options: KeyframeOptions) -> bool:
+    """Whether :func:`run_keyframe_sfm` takes the keyframe path for this batch size."""
+    return options.step > 1 and num_frames > options.min_frames
+
+
+def _sift_settings(shape: Tuple[int, ...], sfm: SfmOptions) -> Tuple[int, int]:
+    small = max(shape[:2]) <= sfm.small_side
+    feats = sfm.max_features or (1024 if small else 2048)
+    return feats, (sfm.first_octave if sfm.first_octave is not None else (0 if small else -1))
+
+
+def consecutive_matches(images: np.ndarray, sfm: SfmOptions = SfmOptions(), ratio: float = 0.8,
+                        seconds: Optional[Dict[str, float]] = None):
+    """Mutual-ratio SIFT matches ``(k, k + 1) -> (xy_k, xy_k+1)`` of consecutive frames
+    (features in memory, the same ones the keyframe path reuses)."""
+    feats, octave = _sift_settings(images.shape[1:], sfm)
+    with timed(seconds, "features"):
+        kd = [sift_features(cv2.cvtColor(im, cv2.COLOR_RGB2GRAY), feats, octave) for im in images]
+    out = {}
+    with timed(seconds, "matching"):
+        for k in range(len(images) - 1):
+            m = match_descriptors(kd[k][1], kd[k + 1][1], ratio)
+            if len(m):
+                out[(k, k + 1)] = (kd[k][0][m[:, 0]], kd[k + 1][0][m[:, 1]])
+    return out
 
 
 def keyframe_indices(num_frames: int, step: int) -> np.ndarray:
@@ -129,7 +156,7 @@ def run_keyframe_sfm(images: np.ndarray, K: np.ndarray, sfm: SfmOptions = SfmOpt
     ``features`` and their descriptor matching as ``matching``."""
     f, h, w, _ = images.shape
     counts = {"keyframes": 0, "pnp": 0, "rotation": 0, "fallback": 0}
-    if options.step <= 1 or f <= options.min_frames:
+    if not uses_keyframes(f, options):
         res = run_sfm(images, K, sfm, seconds)
         counts["keyframes"] = int(res.registered.sum())
         return res, counts
@@ -140,9 +167,7 @@ def run_keyframe_sfm(images: np.ndarray, K: np.ndarray, sfm: SfmOptions = SfmOpt
     res = _lift(res_k, kf, f)
     counts["keyframes"] = int(res.registered.sum())
     Kr = res.K
-    small = max(h, w) <= sfm.small_side
-    feats = sfm.max_features or (1024 if small else 2048)
-    octave = sfm.first_octave if sfm.first_octave is not None else (0 if small else -1)
+    feats, octave = _sift_settings((h, w), sfm)
     # keypoint -> point row, per frame with a model
     kp2pt: Dict[int, np.ndarray] = {}
     for k in np.flatnonzero(res.registered):

@@ -10,6 +10,11 @@ rooms' own depth maps (depth ratios): ``alpha = median(depth_p / z_p)`` and
 ``T_pq = [(alpha / beta) R | alpha t]`` maps q-camera points in q's room units to
 p-camera points in p's room units (the protocol's convention).
 
+A pair whose matches fit a pure rotation about the camera centre (a camera turning on
+the spot, where the essential matrix is undefined) gets that rotation and zero
+translation, its unit ratio from the ratio of the two rooms' ranges along the matched
+rays, or 1 where a room has no depth (a room that only turned: its scale is free).
+
 The depth maps are those the same :class:`~.reconstructor.ImageReconstructor`
 produced for these exact images (looked up by a digest of the pixels). A pair is
 invalid (``valid = False``, NaN) when it has too few inliers (too little overlap), too
@@ -33,6 +38,8 @@ from jax import numpy as jnp
 from lexisg_jax.protocols import PairEstimate, check_images
 from lexisg_jax.sim3 import Sim3
 
+from .motion import fit_rotation
+
 __all__ = ["DepthCache", "PairOptions", "estimate_pair", "estimate_pairs", "image_digest", "match_descriptors",
            "sift_features"]
 
@@ -48,6 +55,12 @@ class PairOptions:
     first_octave: Optional[int] = None
     """None: by image size, as :class:`.sfm.SfmOptions` chooses."""
     small_side: int = 400
+    rotation_px: float = 1.0
+    """A pair is a pure rotation when the median residual of its rotation-only model over
+    the matches within ``rotation_inlier_px`` is at most this (pixels) ..."""
+    rotation_inlier_px: float = 2.0
+    rotation_share: float = 0.7
+    """... and at least this share of the matches lies within ``rotation_inlier_px``."""
 
 
 def image_digest(image: np.ndarray) -> str:
@@ -161,6 +174,29 @@ def _depth_scale(z_room: np.ndarray, tri: np.ndarray, z_pair: np.ndarray) -> Opt
     return float(np.median(z_room[use] / z_pair[use])) if use.any() else None
 
 
+def _rotation_pair(a: np.ndarray, b: np.ndarray, dp, dq, K: np.ndarray, options: PairOptions):
+    """``(T_pq, inliers, "")`` when the matches are a pure rotation about the camera
+    centre (no parallax: the essential matrix is undefined there, the pose is not), else
+    None. The unit ratio is the median ratio of the two rooms' ranges along the matched
+    rays (a rotation keeps the range of every point); 1 where neither room has depth
+    there (a room that only turned has no depth, and its scale is free)."""
+    R, resid = fit_rotation(K, a, b)  # rays of p -> rays of q
+    inl = resid < options.rotation_inlier_px
+    if inl.sum() < options.min_inliers or inl.mean() < options.rotation_share:
+        return None
+    if np.median(resid[inl]) > options.rotation_px:
+        return None
+    (zp, _), (zq, _) = _sample(dp, a[inl]), _sample(dq, b[inl])
+    Kinv = np.linalg.inv(K)
+    ra = np.linalg.norm(np.c_[a[inl], np.ones(inl.sum())] @ Kinv.T, axis=1)
+    rb = np.linalg.norm(np.c_[b[inl], np.ones(inl.sum())] @ Kinv.T, axis=1)
+    both = (zp > 0) & (zq > 0)
+    ratio = float(np.median(zp[both] * ra[both] / (zq[both] * rb[both]))) if both.sum() >= 8 else 1.0
+    T = np.eye(4)
+    T[:3, :3] = ratio * R.T
+    return T, float(inl.sum()), ""
+
+
 def estimate_pair(img_p: np.ndarray, img_q: np.ndarray, cache: DepthCache,
                   options: PairOptions = PairOptions()) -> Tuple[np.ndarray, float, str]:
     """``(T_pq 4x4, inlier count, "")`` or ``(NaN, 0, reason)`` for uint8 RGB images."""
@@ -179,6 +215,9 @@ def estimate_pair(img_p: np.ndarray, img_q: np.ndarray, cache: DepthCache,
     if len(m) < options.min_inliers:
         return nan, 0.0, f"too little overlap: {len(m)} matches"
     a, b = xp[m[:, 0]], xq[m[:, 1]]
+    rot = _rotation_pair(a, b, dp, dq, K, options)
+    if rot is not None:
+        return rot
     E, mask = cv2.findEssentialMat(a, b, K, method=cv2.RANSAC, prob=0.999, threshold=1.5)
     if E is None or E.shape != (3, 3):
         return nan, 0.0, "no essential matrix"

@@ -44,7 +44,7 @@ from lexisg_jax.protocols import PairEstimate, RoomReconstruction, check_frame_i
 from lexisg_jax.sim3 import Sim3
 
 from .densify import SweepOptions
-from .keyframes import KeyframeOptions, run_keyframe_sfm
+from .keyframes import KeyframeOptions, consecutive_matches, run_keyframe_sfm, uses_keyframes
 from .motion import check_rotation_only
 from .pairs import DepthCache, PairOptions, estimate_pairs
 from .sfm import SfmOptions, SfmResult, camera_matrix
@@ -220,21 +220,31 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
         warnings.warn(message, ImageFrontendWarning, stacklevel=3)
         return recon, RoomReport(status, "", reg, warnings=(message,), K=K)
 
+    def degenerate(motion):
+        what = "camera standing still" if motion.kind == "still" else "pure rotation"
+        return rotation_only(motion.rotations, motion.kind,
+                             f"{what} over {f} frames (parallax {motion.parallax_px:.2f} px): "
+                             "rotations only, no depth; the batch stays one room")
+
     if f == 1:
         return rotation_only(np.eye(3)[None], "single", "one frame: pose is the room frame, depth unknown")
     t0 = time.perf_counter()
     seconds: dict = {}
-    res, counts = run_keyframe_sfm(rgb, K, dataclasses.replace(config.sfm, refine_focal=refine), config.keyframes,
-                                   seconds)
+    sfm_options = dataclasses.replace(config.sfm, refine_focal=refine)
+    if uses_keyframes(f, config.keyframes):
+        # Degenerate motion first, from consecutive frames: SfM on keyframes of a camera
+        # that only turns can still build a (wrong) model with invented translation.
+        motion = check_rotation_only(consecutive_matches(rgb, sfm_options, seconds=seconds), K, f,
+                                     min_matches=config.sfm.min_inliers)
+        if motion.degenerate:
+            return degenerate(motion)
+    res, counts = run_keyframe_sfm(rgb, K, sfm_options, config.keyframes, seconds)
     seconds["sfm"] = time.perf_counter() - t0
     nreg = int(res.registered.sum())
     need = min(f, max(config.min_registered, int(np.ceil(config.min_registered_share * f))))
     motion = check_rotation_only(res.matches, K, f, min_matches=config.sfm.min_inliers)
     if motion.degenerate:
-        what = "camera standing still" if motion.kind == "still" else "pure rotation"
-        return rotation_only(motion.rotations, motion.kind,
-                             f"{what} over {f} frames (parallax {motion.parallax_px:.2f} px): "
-                             "rotations only, no depth; the batch stays one room")
+        return degenerate(motion)
     if nreg < need:
         reason = (f"too few registered frames: {nreg} of {f} (need {need})"
                   + (f"; {res.reason}" if res.reason else ""))
@@ -324,7 +334,7 @@ class ImageReconstructor:
     def reconstruct(self, images: jax.Array, frame_ids: jax.Array) -> RoomReconstruction:
         recon, report = reconstruct_room(images, frame_ids, self.config)
         self.last_report = report
-        if report.status == "ok":
+        if report.status in ("ok", "still", "rotation"):  # a turning room's depth is unknown (zero)
             rgb = _to_uint8(images)
             depth, conf = np.asarray(recon.depth), np.asarray(recon.confidence)
             K = np.asarray(recon.intrinsics)
