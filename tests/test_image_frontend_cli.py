@@ -185,12 +185,13 @@ def test_demo_maps_the_rendered_pixels_with_the_image_front_end(capsys, tmp_path
 
 
 @pytest.mark.slow
-def test_a_still_camera_maps_to_one_finite_room_with_a_warning():
+@pytest.mark.parametrize("count", [8, 16])  # 16: past the keyframe path's 12-frame threshold
+def test_a_still_camera_maps_to_one_finite_room_with_a_warning(count):
     from lexisg_jax.mapper.batch import map_sequence
     from lexisg_jax.mapper.config import MapperConfig
     from models.image.reconstructor import ImageFrontendWarning
 
-    frames = np.repeat(_room((120, 160, 90), 3, n=1), 8, axis=0)  # 8 identical frames
+    frames = np.repeat(_room((120, 160, 90), 3, n=1), count, axis=0)  # identical frames
     fe = make_image_frontend(fov_deg=60.0)
     with pytest.warns(ImageFrontendWarning, match=r"camera standing still"):
         res = map_sequence(frames, fe.reconstructor, fe.cue_encoder, None,
