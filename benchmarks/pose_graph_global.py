@@ -6,27 +6,33 @@ Run from the repository root:
     .venv/bin/python benchmarks/pose_graph_global.py            # everything
     .venv/bin/python benchmarks/pose_graph_global.py --quick    # small graphs only (minutes)
 
-Graphs (seeds fixed; every graph is rebuilt identically by this script):
+Graphs (seeds fixed; every graph is rebuilt identically by this script). The hard
+graphs are a fixed grid, every point of which is reported:
 
-* *hard, file structure*: the poses and edges of a public g2o file (``smallGrid3D``;
+* *file structure*: the poses and edges of a public g2o file (``smallGrid3D``;
   ``sphere2500`` in the full run) taken as ground truth, new measurements
   ``Z = T_i^-1 T_j Exp(dt, dw)`` with ``dt ~ N(0, 0.05^2 I)`` m and rotation noise
   ``dw ~ N(0, sigma^2 I)``, information ``diag(1/0.05^2 I, 1/sigma^2 I)``, start composed
-  along the odometry chain ``(k-1, k)`` (what a file's vertices are). ``sigma`` is
-  raised over ``0.05, 0.1, 0.2, 0.3, 0.4`` rad until GTSAM from that start is no
-  longer certified (seed 18 for every file and sigma);
-* *hard, rooms*: :func:`lexisg_jax.random_room_graph` walks (SE(3): no scale) with
-  rotation noise 0.2 and 0.35 rad per axis, seeds 0, 1, 2;
-* *easy*: the public files themselves, start from their vertices.
+  along the odometry chain ``(k-1, k)`` (what a file's vertices are); ``sigma`` over
+  :data:`FILE_SIGMAS`, seeds :data:`FILE_SEEDS`;
+* *rooms 64*: :func:`lexisg_jax.random_room_graph` walks of 64 rooms as SE(3) graphs
+  (no scale), rotation noise over :data:`ROOM_ROTATION_NOISES` rad per axis, seeds
+  :data:`ROOM_SEEDS`, start along the odometry;
+* *public files*: the files themselves from their vertices (easy cases).
 
 Per graph, side by side in one process: GTSAM LM (default parameters, anchor held by
 a prior of sigma 1e-8) from the start; GTSAM LM from ``InitializePose3`` (its time
 includes the initialisation); ours from the start (``init="odometry"``); ours with
 ``init="chordal"``. For each: the final cost (GTSAM's convention, one cost function for
 all), SE-Sync's objective ``f`` and its certificate (:func:`lexisg_jax.certify` on the
-answer), LM iterations (ours: linear solves) and the time to the answer (ours warm,
-median of the repeats, blocked until ready; compile reported apart). GTSAM and XLA
-are pinned to one core (``_pinned``).
+answer), LM iterations (ours: linear solves) and the time to the answer (median of the
+repeats for all four; ours warm and blocked until ready, compile reported apart).
+
+Outcome per graph, decided by GTSAM's certificate and not by ours: *easy* where GTSAM
+from the start is certified; otherwise *holds* (ours from chordal certified), *none
+certified* (no solver's answer is: the relaxation may not be tight there, so the
+claim cannot be checked) or *FAILS* (another answer certified, ours from chordal not).
+GTSAM and XLA are pinned to one core (``_pinned``).
 """
 
 from __future__ import annotations
@@ -60,10 +66,13 @@ from lexisg_jax.sim3 import Sim3  # noqa: E402
 #: the public files laid beside the repository (``LEXISG_SHARED_DATA`` points elsewhere)
 DATA = Path(os.environ.get("LEXISG_SHARED_DATA",
                            Path(__file__).resolve().parents[1].parent / "shared" / "data"))
-SIGMAS = (0.05, 0.1, 0.2, 0.3, 0.4)
+#: rotation noise grid (rad per axis) of the file structures, and their seeds
+FILE_SIGMAS = (0.1, 0.2, 0.3, 0.33, 0.36, 0.4, 0.5)
+FILE_SEEDS = (18, 19, 20)
 TRANSLATION_SIGMA = 0.05
-ROOM_ROTATION_NOISES = (0.2, 0.35)
-SEED = 18
+#: rotation noise grid (rad per axis) of the 64-room walks, and their seeds
+ROOM_ROTATION_NOISES = (0.2, 0.25, 0.3, 0.35, 0.4)
+ROOM_SEEDS = (0, 1, 2)
 SE3 = OptimizerConfig(mode="se3")
 CHORDAL = OptimizerConfig(mode="se3", init="chordal")
 
@@ -155,92 +164,151 @@ def _ours(graph, config, repeats):
             max(first - warm, 0.0))
 
 
+def _median_seconds(solve, repeats):
+    """``solve()``'s result and the median of its ``seconds`` over ``repeats`` runs."""
+    runs = [solve() for _ in range(max(repeats, 1))]
+    return runs[0], statistics.median(r[-1] for r in runs)
+
+
 def run_graph(name, graph, repeats):
-    """The four solvers on ``graph``; rows of the table."""
+    """The four solvers on ``graph``; one dict per solver."""
     with_poses = lambda p: dataclasses.replace(graph, poses=Sim3(jnp.asarray(p)))  # noqa: E731
-    g = gtsam_solve(graph, "se3")
-    runs = [("GTSAM LM from start", g.params, g.iterations, g.seconds, None)]
-    p, it, sec = _gtsam_initialize_pose3(graph)
+    g, g_s = _median_seconds(lambda: (lambda r: (r, r.seconds))(gtsam_solve(graph, "se3")),
+                             repeats)
+    runs = [("GTSAM LM from start", g[0].params, g[0].iterations, g_s, None)]
+    (p, it, _), sec = _median_seconds(lambda: _gtsam_initialize_pose3(graph), repeats)
     runs.append(("GTSAM LM from InitializePose3", p, it, sec, None))
     for label, config in (("ours from odometry", SE3), ("ours from chordal", CHORDAL)):
         p, it, sec, comp = _ours(graph, config, repeats)
         runs.append((label, p, it, sec, comp))
-    rows, certs = [], []
+    rows = []
     for label, p, it, sec, comp in runs:
         t0 = time.perf_counter()
         c = certify(graph, with_poses(p))
-        cert_s = time.perf_counter() - t0
-        certs.append(c)
         rows.append(dict(graph=name, solver=label, cost=float(cost(with_poses(p), SE3)),
                          objective=float(c.objective), certified=bool(c.certified),
-                         eig=float(c.eigengap), iterations=it, seconds=sec, compile=comp,
-                         certify_s=cert_s))
+                         critical=bool(c.critical), eig=float(c.eigengap), iterations=it,
+                         seconds=sec, compile=comp, certify_s=time.perf_counter() - t0))
     return rows
 
 
-def _fmt_row(r, gtsam_start_s, gtsam_init_s):
-    comp = "" if r["compile"] is None else f"{r['compile']:.1f}"
-    return (f"| {r['graph']} | {r['solver']} | {r['cost']:.6g} | {r['objective']:.6g} | "
-            f"{'yes' if r['certified'] else 'no'} ({r['eig']:+.2e}) | {r['iterations']} | "
-            f"{r['seconds'] * 1e3:.1f} | {r['seconds'] / gtsam_start_s:.2f} | "
-            f"{r['seconds'] / gtsam_init_s:.2f} | {comp} |")
+def classify(rows):
+    """What a graph shows about the claim "ours from chordal is certified wherever
+    GTSAM from the start is not" (decided from GTSAM's certificate, not from ours)."""
+    start, _, _, chordal = rows
+    if start["certified"]:
+        return "easy"
+    if chordal["certified"]:
+        return "holds"
+    if any(r["certified"] for r in rows):
+        return "FAILS"
+    return "none certified"
+
+
+def _cell(r):
+    cert = "yes" if r["certified"] else ("no" if r["critical"] else "n.c.")
+    return (f"{r['cost']:.6g} / {r['objective']:.6g} / {cert} ({r['eig']:+.2g}) / "
+            f"{r['iterations']} / {r['seconds'] * 1e3:.1f}")
+
+
+HEADER = ("| graph | GTSAM from start | GTSAM from InitializePose3 | ours from odometry | "
+          "ours from chordal | chordal / start | chordal / InitializePose3 | outcome |\n"
+          "|---|---|---|---|---|---|---|---|")
+
+
+def _row(name, rows):
+    s, i3, _, ch = rows
+    return (f"| {name} | " + " | ".join(_cell(r) for r in rows)
+            + f" | {ch['seconds'] / s['seconds']:.2f} | {ch['seconds'] / i3['seconds']:.2f} | "
+            f"{classify(rows)} |")
+
+
+def _grid(args):
+    """``(family, seed, noise, graph)`` of every graph of the hard grid."""
+    from lexisg_jax.io.g2o import read_g2o
+
+    out = []
+    files = ["smallGrid3D.g2o"] + ([] if args.quick else ["sphere2500.g2o"])
+    for fname in files if args.only != "rooms" else []:
+        path = DATA / "se_sync_3d" / fname
+        if not path.exists():
+            continue
+        base, _ = read_g2o(path)
+        for seed in FILE_SEEDS:
+            for sigma in FILE_SIGMAS:
+                out.append((f"{fname[:-4]} structure", seed, sigma,
+                            noisy_structure(base, sigma, seed)))
+    for seed in ROOM_SEEDS if args.only != "files" else []:
+        for noise in ROOM_ROTATION_NOISES:
+            out.append(("rooms 64", seed, noise, room_graph(64, seed, noise)))
+    return out
+
+
+def summarise(results):
+    """Lines on the claim over the grid: per family and seed, the lowest noise at which
+    GTSAM from the start fails the certificate; per outcome, the graphs; the time
+    ratios of ours from chordal where GTSAM from the start is not certified."""
+    lines = []
+    fam_seeds = sorted({(f, s) for f, s, _, _ in results})
+    for f, s in fam_seeds:
+        fails = [x for ff, ss, x, rows in results if (ff, ss) == (f, s) and classify(rows) != "easy"]
+        lines.append(f"{f}, seed {s}: GTSAM from the start first fails the certificate at "
+                     f"noise {min(fails) if fails else 'none of the grid'}"
+                     + (f" (uncertified at {', '.join(str(x) for x in sorted(fails))})"
+                        if fails else ""))
+    for outcome in ("holds", "none certified", "FAILS"):
+        names = [f"{f} s{s} {x}" for f, s, x, rows in results if classify(rows) == outcome]
+        lines.append(f"{outcome}: {len(names)} graph(s)" + (f": {'; '.join(names)}" if names else ""))
+    hard = [rows for _, _, _, rows in results if classify(rows) == "holds"]
+    if hard:
+        r0 = [rows[3]["seconds"] / rows[0]["seconds"] for rows in hard]
+        r1 = [rows[3]["seconds"] / rows[1]["seconds"] for rows in hard]
+        lines.append(f"ours from chordal where it holds ({len(hard)} graphs): time / GTSAM from "
+                     f"start median {statistics.median(r0):.2f}, worst {max(r0):.2f}, "
+                     f"{sum(x <= 0.25 for x in r0)} of {len(r0)} at most 0.25; / InitializePose3 "
+                     f"median {statistics.median(r1):.2f}, worst {max(r1):.2f}, "
+                     f"{sum(x <= 1.5 for x in r1)} of {len(r1)} at most 1.5")
+    return lines
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small graphs only")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--only", choices=("files", "rooms"), default=None,
+                        help="run one family of the hard grid (and no public files)")
     args = parser.parse_args(argv)
     from lexisg_jax.io.g2o import read_g2o
 
     notes = [f"{_pinned.description()} (both solvers)",
              f"machine: {platform.processor() or platform.machine()}, nproc {os.cpu_count()}, "
              f"load average at start {os.getloadavg()[0]:.1f}; jax {jax.__version__}"]
-    graphs = []
-    hard_files = ["smallGrid3D.g2o"] + ([] if args.quick else ["sphere2500.g2o"])
-    for fname in hard_files:
+    lines = [HEADER]
+    results = []
+    compiles = {}
+    for family, seed, noise, g in _grid(args):
+        name = f"{family}, seed {seed}, rot. noise {noise}"
+        print(f"{name} ...", flush=True)
+        rows = run_graph(name, g, args.repeats)
+        results.append((family, seed, noise, rows))
+        for r in rows[2:]:
+            compiles[r["solver"]] = max(compiles.get(r["solver"], 0.0), r["compile"])
+        lines.append(_row(name, rows))
+        print(lines[-1], flush=True)
+    easy = ["tinyGrid3D.g2o", "smallGrid3D.g2o"] + ([] if args.quick else
+                                                     ["parking-garage.g2o", "sphere2500.g2o"])
+    for fname in easy if args.only is None else []:
         path = DATA / "se_sync_3d" / fname
         if not path.exists():
             notes.append(f"{fname}: missing, skipped")
             continue
-        base, _ = read_g2o(path)
-        for sigma in SIGMAS:
-            g = noisy_structure(base, sigma, SEED)
-            ref = gtsam_solve(g, "se3")
-            c = certify(g, dataclasses.replace(g, poses=Sim3(jnp.asarray(ref.params))))
-            if not bool(c.certified):
-                notes.append(f"{fname} structure: GTSAM from the start first fails the "
-                             f"certificate at rotation sigma {sigma} rad")
-                break
-        else:
-            notes.append(f"{fname} structure: GTSAM from the start certified up to sigma {sigma}")
-        graphs.append((f"hard: {fname[:-4]} structure, sigma {sigma}", g))
-    for noise in ROOM_ROTATION_NOISES:
-        for seed in (0, 1, 2):
-            graphs.append((f"hard: rooms 64, rot. noise {noise}, seed {seed}",
-                           room_graph(64, seed, noise)))
-    easy = ["tinyGrid3D.g2o", "smallGrid3D.g2o"] + ([] if args.quick else
-                                                     ["parking-garage.g2o", "sphere2500.g2o"])
-    for fname in easy:
-        path = DATA / "se_sync_3d" / fname
-        if path.exists():
-            graphs.append((f"easy: {fname[:-4]}", read_g2o(path)[0]))
-        else:
-            notes.append(f"{fname}: missing, skipped")
-
-    header = ("| graph | solver | final cost | SE-Sync f | certified (eigengap) | iterations | "
-              "time ms | / GTSAM from start | / GTSAM InitializePose3 | compile s |\n"
-              "|---|---|---|---|---|---|---|---|---|---|")
-    lines = [header]
-    for name, g in graphs:
-        print(f"{name} ...", flush=True)
-        rows = run_graph(name, g, args.repeats)
-        for r in rows:
-            lines.append(_fmt_row(r, rows[0]["seconds"], rows[1]["seconds"]))
-            print(lines[-1], flush=True)
-        took = ", ".join(f"{r['certify_s']:.1f}" for r in rows)
-        notes.append(f"{name}: certify took {took} s (first includes compile)")
-    print_report(lines, notes)
+        rows = run_graph(f"public file {fname[:-4]}", read_g2o(path)[0], args.repeats)
+        lines.append(_row(f"public file {fname[:-4]}", rows))
+        print(lines[-1], flush=True)
+    notes.append("largest compile (first call minus warm median): " + ", ".join(
+        f"{k} {v:.1f} s" for k, v in compiles.items()))
+    notes.append(f"load average at the end {os.getloadavg()[0]:.1f}")
+    print_report(lines, notes + summarise(results))
     return 0
 
 

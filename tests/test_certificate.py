@@ -200,3 +200,33 @@ def test_cli_optimize_chordal_certify_prints_the_certificate(capsys, tmp_path):
     assert float(m.group(2)) > 0
     want = lexisg_jax.certify(_ring(noise=0.02)[0])
     assert float(m.group(3)) == pytest.approx(float(want.objective), rel=1e-6)
+
+
+@pytest.mark.slow  # jax.hessian's compile: 174 s at load 20 (the ring test beside it 102 s)
+def test_newton_blocks_of_the_refinement_equal_the_hessian_of_f():
+    # The refinement's Newton step: Gauss-Newton's blocks plus the residual-curvature
+    # term, against jax.hessian of f(R Exp(w), t + dt) / 2 at a noisy ring.
+    import jax
+
+    from lexisg_jax.optim import certificate as c
+
+    truth, _ = _ring(n=5, noise=0.3)
+    d = c._problem(truth, truth.poses.wxyz_xyz_logs)
+    data = c._Edges(i=jnp.asarray(d.i), j=jnp.asarray(d.j), anchor=jnp.asarray(d.anchor),
+                    rz=jnp.asarray(d.rz), tz=jnp.asarray(d.tz), tau=jnp.asarray(d.tau),
+                    kappa=jnp.asarray(d.kappa))
+    rot, trans, n = jnp.asarray(d.rot), jnp.asarray(d.trans), d.n
+
+    def half_f(x):
+        x = x.reshape(n, 6)
+        r = rot @ jax.vmap(lambda w: jaxlie.SO3.exp(w).as_matrix())(x[:, 3:])
+        return 0.5 * c.sesync_objective(r, trans + x[:, :3], data)
+
+    h = np.asarray(jax.hessian(half_f)(jnp.zeros(6 * n))).reshape(n, 6, n, 6)
+    diag, _, g = c._gn_system(rot, trans, data)
+    newton = np.asarray(diag.at[:, 3:, 3:].add(c._second_order_blocks(rot, trans, data)))
+    blocks = np.stack([h[k, :, k, :] for k in range(n)])
+    assert np.abs(blocks - np.asarray(diag)).max() > 1.0  # Gauss-Newton alone is off
+    np.testing.assert_allclose(newton, blocks, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(g), np.asarray(jax.grad(half_f)(jnp.zeros(6 * n))).reshape(n, 6),
+                               atol=1e-10)

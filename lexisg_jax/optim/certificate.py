@@ -285,34 +285,35 @@ def _optimal_translations(rot, trans, d, plan):
 
 def _refine(rot, trans, data, plan, gtol: float, max_steps: int = 100):
     """Damped Newton on ``f`` until its gradient is below ``gtol`` (or no step decreases
-    ``f``); where Newton's step fails (its Hessian indefinite away from a minimum, or no
-    decrease) the Gauss-Newton step of the same damping is tried before the damping
-    grows. Returns the point, the number of accepted steps and whether it is critical."""
+    ``f``). Newton's damping ``lam_n`` grows by 10 after each failed Newton step (an
+    indefinite Hessian near a saddle: enough damping makes it definite and the step
+    then leaves along the negative curvature), and that iteration takes the
+    Gauss-Newton step of damping ``lam_g`` instead (always a descent direction).
+    Returns the point, the number of accepted steps and whether it is critical."""
     f = float(sesync_objective(rot, trans, data))
-    lam, steps, critical = 1e-9, 0, False
+    lams, steps, critical = [1e-9, 1e-9], 0, False
     one = jnp.ones((), rot.dtype)
     for _ in range(max_steps):
-        accepted = False
-        for newton in (1.0, 0.0):
-            rot2, trans2, f2, g = _gn_step(rot, trans, jnp.full((), lam, rot.dtype), one, data,
-                                           plan, jnp.full((), newton, rot.dtype))
+        accepted = None
+        for k, newton in ((0, 1.0), (1, 0.0)):
+            rot2, trans2, f2, g = _gn_step(rot, trans, jnp.full((), lams[k], rot.dtype), one,
+                                           data, plan, jnp.full((), newton, rot.dtype))
             f2 = float(f2)
             if float(g) <= gtol:
                 return rot, trans, steps, True
             if onp.isfinite(f2) and f2 <= f:
-                accepted = True
+                accepted = k
                 break
-        if accepted:
+            lams[k] *= 10.0 if k == 0 else 100.0
+        if accepted is not None:
             stalled = f - f2 <= 1e-15 * max(f, 1e-300)
             rot, trans, f, steps = rot2, trans2, f2, steps + 1
-            lam = max(lam / 10.0, 1e-12)
+            lams[accepted] = max(lams[accepted] / 10.0, 1e-12)
             if stalled:  # no decrease left in float64: a critical point to rounding
                 critical = float(g) <= 1e3 * gtol
                 break
-        else:
-            lam *= 100.0
-            if lam > 1e6:
-                break
+        elif lams[1] > 1e6:
+            break
     return rot, trans, steps, critical
 
 
