@@ -28,8 +28,8 @@ all), SE-Sync's objective ``f`` and its certificate (:func:`lexisg_jax.certify` 
 answer), LM iterations (ours: linear solves) and the time to the answer (median of the
 repeats for all four; ours warm and blocked until ready, compile reported apart).
 
-Outcome per graph, decided by GTSAM's certificate and not by ours: *easy* where GTSAM
-from the start is certified; otherwise *holds* (ours from chordal certified), *none
+Outcome per graph (:func:`classify`), decided by GTSAM's answer and not by ours: *easy*
+where GTSAM from the start is certified at the lowest certified cost; otherwise *holds* (ours from chordal certified), *none
 certified* (no solver's answer is: the relaxation may not be tight there, so the
 claim cannot be checked) or *FAILS* (another answer certified, ours from chordal not).
 GTSAM and XLA are pinned to one core (``_pinned``).
@@ -193,16 +193,23 @@ def run_graph(name, graph, repeats):
 
 
 def classify(rows):
-    """What a graph shows about the claim "ours from chordal is certified wherever
-    GTSAM from the start is not" (decided from GTSAM's certificate, not from ours)."""
+    """What a graph shows about the claim "ours from chordal ends at the certified
+    optimum wherever GTSAM from the start does not". GTSAM from the start ends at it
+    when its answer is certified *and* its cost is the lowest certified cost (to 1e-6
+    relative): the certificate is about SE-Sync's ``f`` after refinement from the answer,
+    which can reach ``f``'s optimum from an answer whose own cost is a local minimum."""
     start, _, _, chordal = rows
-    if start["certified"]:
+    certified = [r["cost"] for r in rows if r["certified"]]
+    best = min(certified) if certified else None
+
+    def at_optimum(r):
+        return r["certified"] and r["cost"] <= best * (1 + 1e-6)
+
+    if at_optimum(start):
         return "easy"
-    if chordal["certified"]:
+    if at_optimum(chordal):
         return "holds"
-    if any(r["certified"] for r in rows):
-        return "FAILS"
-    return "none certified"
+    return "FAILS" if certified else "none certified"
 
 
 def _cell(r):
@@ -252,9 +259,9 @@ def summarise(results):
     fam_seeds = sorted({(f, s) for f, s, _, _ in results})
     for f, s in fam_seeds:
         fails = [x for ff, ss, x, rows in results if (ff, ss) == (f, s) and classify(rows) != "easy"]
-        lines.append(f"{f}, seed {s}: GTSAM from the start first fails the certificate at "
+        lines.append(f"{f}, seed {s}: GTSAM from the start first ends away from the certified optimum at "
                      f"noise {min(fails) if fails else 'none of the grid'}"
-                     + (f" (uncertified at {', '.join(str(x) for x in sorted(fails))})"
+                     + (f" (and at {', '.join(str(x) for x in sorted(fails))})"
                         if fails else ""))
     for outcome in ("holds", "none certified", "FAILS"):
         names = [f"{f} s{s} {x}" for f, s, x, rows in results if classify(rows) == outcome]
