@@ -169,17 +169,49 @@ def add_room_objects(
         raise field_error("objects.point_object", int(onp.argmax(bad)), "object index out of range")
     if grow:
         sg = reserve_scene_graph(sg, objects=k, object_points=pts.shape[0])
-    out = []
-    for i in range(k):
-        mine = pts[owner == i]
-        rows = onp.zeros((rg.capacity_bucket(mine.shape[0], 16), 3), mine.dtype)
-        rows[: mine.shape[0]] = mine
-        sg, idx = add_object(
-            sg, room, Sim3(rg.to_device(poses[i], _dtype(sg))), feats[i],
-            onp.int32(labels.id_of(names[i])), rows, onp.int32(mine.shape[0]), aabb[i],
-        )
-        out.append(int(idx))
-    return sg, onp.asarray(out, dtype=onp.int64)
+    if k == 0:
+        return sg, onp.zeros(0, onp.int64)
+    # One host-side write for the whole room: an insert per object would copy every
+    # buffer (object point rows included) once per object.
+    room = _check_live_room_eager(sg, room)
+    check_sim3_params(poses, "objects.poses")
+    check_finite(feats, "objects.features")
+    box = check_finite(aabb, "objects.aabb")
+    if (box[:, 0] > box[:, 1]).any():
+        raise field_error("objects.aabb", int(onp.argmax((box[:, 0] > box[:, 1]).any(axis=1))), "min > max")
+    ob = sg.objects
+    free = onp.flatnonzero(~onp.asarray(ob.mask))
+    if free.size < k:
+        raise field_error("objects.mask", None, "all object slots are full; reserve_scene_graph() first")
+    _check_rows_fit(sg, "object_points", pts.shape[0])
+    slots = free[:k]
+    dtype = _dtype(sg)
+    counts = onp.bincount(owner, minlength=k)
+    order = onp.argsort(owner, kind="stable")  # each object's rows contiguous, in object order
+    used = int(sg.object_points_used)
+    buf, own = onp.array(sg.object_points), onp.array(sg.object_point_owner)
+    buf[used: used + pts.shape[0]] = pts[order]
+    own[used: used + pts.shape[0]] = slots[owner[order]]
+    offsets = used + onp.concatenate([[0], onp.cumsum(counts)[:-1]])
+
+    def put(field: Any, values: Any) -> jax.Array:
+        a = onp.array(field)
+        a[slots] = values
+        return rg.to_device(a)
+
+    objects = ObjectNodes(
+        room=put(ob.room, room),
+        pose=Sim3(put(ob.pose.wxyz_xyz_logs, onp.asarray(poses, dtype))),
+        feature=put(ob.feature, onp.asarray(feats, dtype)),
+        label=put(ob.label, [labels.id_of(n) for n in names]),
+        point_offset=put(ob.point_offset, offsets),
+        point_count=put(ob.point_count, counts),
+        aabb=put(ob.aabb, onp.asarray(box, dtype)),
+        mask=put(ob.mask, True),
+    )
+    sg = jdc.replace(sg, objects=objects, object_points=rg.to_device(buf), object_point_owner=rg.to_device(own),
+                     object_points_used=rg.to_device(onp.asarray(used + pts.shape[0], onp.asarray(sg.object_points_used).dtype)))
+    return sg, slots.astype(onp.int64)
 
 
 def remove_objects(sg: SceneGraph, indices: Any) -> SceneGraph:
