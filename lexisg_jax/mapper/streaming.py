@@ -77,7 +77,6 @@ from ..rooms.loop_merge import NEW_ROOM, MergeResult, merge_loop_closure
 from ..rooms.hysteresis import HysteresisState, hysteresis_params, hysteresis_step, initial_hysteresis_state
 from ..rooms.open_plan import split_open_plan
 from ..optim import OptimizerConfig, optimize
-from ..host_memory import release_free_memory
 from ..protocols import (
     CueEncoder,
     ObjectSegmenter,
@@ -355,7 +354,6 @@ class StreamingMapper:
             seg.thin(keep_tail=max(cfg.overlap, cfg.pair_frames) + 1)
         if trig:
             self._close_segment(closed=True)
-            release_free_memory()  # freed temporaries back to the system (lexisg_jax/host_memory.py)
             self.timing.frames += 1
             return True
         self.timing.frames += 1
