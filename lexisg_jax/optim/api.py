@@ -259,7 +259,11 @@ def optimize(
     # Dense single-graph programs always use the classic emitters: compile CPU time
     # 27-40 % lower at 8 to 64 node slots (64 slots, the mapper's graph: 9.2 -> 6.8 s)
     # and the same run time (64 slots: median 20.2 vs 17.9 ms per solve).
-    if plan is not None:
+    # Compiler options exist only on a top-level jit: under a transform of the caller's
+    # (traced graph) the caller's compilation applies.
+    if is_traced(graph):
+        classic = False
+    elif plan is not None:
         classic = plan.num_steps > _CLASSIC_EMITTER_STEPS
     else:
         classic = not batched and config.uses_dense(n)
