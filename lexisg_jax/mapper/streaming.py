@@ -63,7 +63,6 @@ from jax import numpy as jnp
 
 from ..errors import LexisgError, field_error
 from ..graph import EdgeKind, RoomPoseGraph
-from ..host_memory import release_free_memory
 from ..optim import OptimizerConfig
 from ..protocols import CueEncoder, ObjectSegmenter, Reconstructor, RoomReconstruction
 from ..rooms.batches import subsample_segment
@@ -276,7 +275,6 @@ class StreamingMapper:
         self.timing.frames += 1
         if trig:
             self._close_segment(closed=True)
-            release_free_memory()  # freed temporaries back to the system (lexisg_jax/host_memory.py)
         return trig
 
     def add_frames(self, images: Any, frame_ids: Optional[Sequence[int]] = None,
