@@ -53,7 +53,7 @@ def _child(out: str, demo_args: list[str]) -> None:
     import jax.monitoring
 
     sys.path.insert(0, str(ROOT))
-    import lexisg_jax.mapper.streaming as streaming
+    import lexisg_jax.mapper.solve as solve  # where the mapper calls the optimiser
     from lexisg_jax.cli import main
 
     state = {"in_opt": False, "run": 0}
@@ -74,7 +74,7 @@ def _child(out: str, demo_args: list[str]) -> None:
         events[key][1] += duration
 
     jax.monitoring.register_event_duration_secs_listener(listen)
-    inner = streaming.optimize
+    inner = solve.optimize
     opt_wall = collections.defaultdict(float)
     opt_cpu = collections.defaultdict(float)
 
@@ -90,7 +90,7 @@ def _child(out: str, demo_args: list[str]) -> None:
             opt_cpu[state["run"]] += time.process_time() - c
             state["in_opt"] = False
 
-    streaming.optimize = timed_optimize
+    solve.optimize = timed_optimize
     runs = []
     for run in (0, 1):
         state["run"] = run
