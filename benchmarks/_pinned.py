@@ -18,7 +18,7 @@ if hasattr(os, "sched_setaffinity"):
     _cpus = sorted(os.sched_getaffinity(0))
     os.sched_setaffinity(0, {int(os.environ.get("LEXISG_BENCH_CPU", _cpus[-1]))})
 
-# The GTSAM reference solver is a test helper (tests/gtsam_reference.py).
+# The GTSAM reference solver lives with the tests (tests/gtsam_reference.py).
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 

@@ -40,7 +40,7 @@ from lexisg_jax.graph import stack_graphs  # noqa: E402
 from lexisg_jax.optim import OptimizerConfig, optimize  # noqa: E402
 from lexisg_jax.optim.api import _auto_plan  # noqa: E402
 from lexisg_jax.optim.checks import check_optimizable  # noqa: E402
-from gtsam_reference import gtsam_solve  # noqa: E402  (test-only helper, needs gtsam)
+from gtsam_reference import gtsam_solve  # noqa: E402  (from tests/, needs gtsam)
 from lexisg_jax.random_graphs import random_room_graph  # noqa: E402
 
 #: the public files laid beside the repository (``LEXISG_SHARED_DATA`` points elsewhere)

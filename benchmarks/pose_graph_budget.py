@@ -56,7 +56,7 @@ from lexisg_jax.optim.linear_solvers import solve_dense, solve_sparse  # noqa: E
 from lexisg_jax.optim.normal_equations import damping_diagonal  # noqa: E402
 from lexisg_jax.random_graphs import random_room_graph  # noqa: E402
 
-from gtsam_reference import gtsam_solve  # noqa: E402  (test-only helper, needs gtsam)
+from gtsam_reference import gtsam_solve  # noqa: E402  (from tests/, needs gtsam)
 
 
 def _pieces(graph, config, batched: bool):

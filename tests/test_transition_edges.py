@@ -22,7 +22,7 @@ from lexisg_jax.rooms.transition_edges import (
 )
 
 FI, FJ = 12, 10
-M = 16  # pairs in most tests (one shape: one compilation of the helpers below)
+M = 16  # pairs in most tests (one shape: one compilation of the functions below)
 
 
 def _take(x: Sim3, idx) -> Sim3:

@@ -38,7 +38,7 @@ Modules
 :mod:`~lexisg_jax.graph.build` (building, padding, growing, stacking),
 :mod:`~lexisg_jax.graph.validate` (the eager whole-graph check),
 :mod:`~lexisg_jax.graph.edits` (adding, removing and merging rooms and edges),
-:mod:`~lexisg_jax.graph.information` (square-root information helpers).
+:mod:`~lexisg_jax.graph.information` (square-root information matrices).
 """
 
 from .build import empty_room_graph, grow, make_room_graph, pad_graph, reserve, stack_graphs, unstack_graphs
@@ -52,7 +52,7 @@ from .edits import (
     try_remove_rooms,
 )
 from .information import isotropic_sqrt_info, sqrt_info_from_information
-from .pytree import (  # noqa: F401  (as_int32, index_mask, to_device: helpers, not in __all__)
+from .pytree import (  # noqa: F401  (as_int32, index_mask, to_device: internal, not in __all__)
     EdgeKind,
     RoomEdges,
     RoomPoseGraph,

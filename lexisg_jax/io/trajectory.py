@@ -120,7 +120,7 @@ class Trajectory:
         )
 
 
-# --- parsing helpers -----------------------------------------------------------
+# --- parsing -----------------------------------------------------------------
 
 
 def _rows(path: PathLike, sep: str | None) -> Iterator[tuple[int, list[str]]]:

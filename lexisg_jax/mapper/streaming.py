@@ -178,7 +178,7 @@ class StreamingMapper:
             max_rotation=config.merge_max_rotation, max_scale_spread=config.merge_max_scale_spread,
             min_overlap=config.merge_min_overlap, fusion=fusion)
 
-    # --- timing helpers ------------------------------------------------------------
+    # --- timing ------------------------------------------------------------------
     @contextmanager
     def _front_end(self) -> Iterator[None]:
         t0 = time.perf_counter()

@@ -1,4 +1,4 @@
-"""Point-cloud helpers shared by the metrics: voxel grids and ground-truth room boxes.
+"""Point-cloud tools shared by the metrics: voxel grids and ground-truth room boxes.
 
 Everything here is numpy (evaluation runs outside jit, on clouds of varying size).
 """

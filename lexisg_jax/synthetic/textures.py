@@ -63,7 +63,7 @@ class Material:
 DOOR_FRAME_MATERIAL = Material("painted/0", (0.75, 0.62, 0.48), 250.0)
 
 
-# --- noise and drawing helpers ------------------------------------------------------------
+# --- noise and drawing ------------------------------------------------------------------
 
 
 def spectral_noise(rng: np.random.Generator, size: int, beta: float = 2.0, lo: float = 1.0,

@@ -1,4 +1,4 @@
-"""Set-up helpers the adapters' ``from_local`` share: option values from a command line,
+"""Set-up functions the adapters' ``from_local`` share: option values from a command line,
 offline hubs, guarded ``torch.load``, the global Hydra instance, compiled extensions.
 
 Each guards a way a real upstream model fails to load in one process:

@@ -2,7 +2,7 @@
 
 Rotations come from scipy, an implementation independent of the adapters' own
 quaternion code, so a test comparing an adapter's output with these values checks
-the adapter's conventions, not a shared helper.
+the adapter's conventions, not a shared function.
 """
 
 from __future__ import annotations
