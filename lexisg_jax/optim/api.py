@@ -71,6 +71,7 @@ def _solve_batch_impl(config: OptimizerConfig, graph: RoomPoseGraph, plan, init_
 # smallGrid3D (16 steps) 15-19 s in benchmark runs, too close to the 20 s target.
 _SPARSE_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 _CLASSIC_EMITTER_STEPS = 13
+_FUSION_DENSE_MAX_DOF = 160
 
 # (batched, classic emitters) -> compiled entry point
 _SOLVERS = {
@@ -176,13 +177,15 @@ def batch_plan(graph: RoomPoseGraph, config: OptimizerConfig | None = None) -> B
     return _cached(b"batch" + _structure_key(graph, nb), lambda: plan_batch(graph, nb))
 
 
-def _auto_plan(graph: RoomPoseGraph, config: OptimizerConfig, plan=None):
+def _auto_plan(graph: RoomPoseGraph, config: OptimizerConfig, plan=None,
+               structure_known: bool | None = None):
     """The config and plan :func:`optimize` solves ``graph`` with: the batch config for
     a stack, and (if none is given) the plan ``"auto"`` asks for, made when the
     structure is on the host. Planning needs only the structure: under a transform
     that traces poses or measurements but not the edges' indices (``jax.grad``) it works."""
     batched = _is_batched(graph)
-    structure_known = not is_traced(*_structure_arrays(graph))
+    if structure_known is None:
+        structure_known = not is_traced(*_structure_arrays(graph))
     if batched:
         config = config.for_batch(plannable=plan is not None or structure_known)
     if plan is None and structure_known and config.wants_sparse(graph.node_mask.shape[-1]):
@@ -239,38 +242,45 @@ def optimize(
         check ``info.converged`` / ``info.status``.
     """
     config = OptimizerConfig() if config is None else config
-    if validate:
+    # One look at the leaves (a few microseconds each time; a warm 8-room solve takes
+    # about 0.4 ms): is any of the graph traced, and is its structure?
+    leaves = jax.tree_util.tree_leaves(graph)
+    traced = any(isinstance(x, jax.core.Tracer) for x in leaves)
+    structure_known = not (traced and is_traced(*_structure_arrays(graph)))
+    if validate and not traced:
         _validate(graph)
     batched = _is_batched(graph)
-    if isinstance(plan, BatchPlan) and not is_traced(graph):
+    if isinstance(plan, BatchPlan) and not traced:
         stack = graph.node_mask.shape[0] if batched else 1
         if not batched or plan.num_graphs != stack:
             raise LexisgError(
                 f"plan: a BatchPlan made for a stack of {plan.num_graphs} graphs, given "
                 + (f"a stack of {stack}" if batched else "one graph (use sparse_plan)")
             )
-    config, plan = _auto_plan(graph, config, plan)
+    config, plan = _auto_plan(graph, config, plan, structure_known)
     n = graph.node_mask.shape[-1]
     if plan is not None and (plan.num_nodes != n or plan.block != block_size(config)):
         raise LexisgError(
             f"plan: made for {plan.num_nodes} node slots of {plan.block} dof, the graph has "
             f"{n} slots of {block_size(config)} dof"
         )
-    # Dense single-graph programs always use the classic emitters: compile CPU time
-    # 27-40 % lower at 8 to 64 node slots (64 slots, the mapper's graph: 9.2 -> 6.8 s)
-    # and the same run time (64 slots: median 20.2 vs 17.9 ms per solve).
+    # Dense single-graph programs above _FUSION_DENSE_MAX_DOF unknowns use the classic
+    # emitters: compile CPU time 27-40 % lower (64 slots, the mapper's graph: 9.2 ->
+    # 6.8 s) for about the same run time (64 slots: median 20.2 vs 17.9 ms per solve).
+    # Smaller ones keep the fusion emitters: 10-15 % faster warm solves (interleaved,
+    # pinned, 8 rooms 0.43 vs 0.49 ms, 16 rooms 0.73 vs 0.86 ms) for 3-7 s of compile.
     # Compiler options exist only on a top-level jit: under a transform of the caller's
     # (traced graph) the caller's compilation applies.
-    if is_traced(graph):
+    if traced:
         classic = False
     elif plan is not None:
         classic = plan.num_steps > _CLASSIC_EMITTER_STEPS
     else:
-        classic = not batched and config.uses_dense(n)
+        classic = (not batched and config.uses_dense(n)
+                   and n * block_size(config) > _FUSION_DENSE_MAX_DOF)
     init_plan = None
-    if config.init == "chordal" and not batched and plan is not None and not is_traced(
-        *_structure_arrays(graph)
-    ):  # the start's 3x3-block solves are sparse too
+    if config.init == "chordal" and not batched and plan is not None and structure_known:
+        # the start's 3x3-block solves are sparse too
         init_plan = _cached(_structure_key(graph, 3), lambda: plan_sparse(graph, 3))
     args = (config, graph, plan) if init_plan is None else (config, graph, plan, init_plan)
     params, info = _SOLVERS[batched, classic](*args)
