@@ -72,18 +72,27 @@ def _solve_batch_impl(config: OptimizerConfig, graph: RoomPoseGraph, plan, init_
 _SPARSE_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 _CLASSIC_EMITTER_STEPS = 13
 _FUSION_DENSE_MAX_DOF = 160
+# The longest plans (parking-garage 44 steps, sphere2500 52) are compiled at LLVM
+# optimisation level 1: compile CPU 18.1 -> 12.8 s and 18.9 -> 14.4 s with warm solves
+# as fast (581 vs 561 ms, 1319 vs 1077 ms; pinned, same process). Shorter plans lose
+# by it (512 rooms, 25 steps: 39.6 -> 44.8 ms; the 256 x 32 batch, 19 steps: 517 ->
+# 694 ms), so they keep the default level.
+_LONG_PLAN_COMPILER_OPTIONS = dict(_SPARSE_COMPILER_OPTIONS, xla_backend_optimization_level=1)
+_LONG_PLAN_STEPS = 32
+_EMITTER_OPTIONS = {"fusion": None, "classic": _SPARSE_COMPILER_OPTIONS,
+                    "long": _LONG_PLAN_COMPILER_OPTIONS}
 
-# (batched, classic emitters) -> compiled entry point
+# (batched, emitters) -> compiled entry point
 _SOLVERS = {
-    (batched, classic): jax.jit(
+    (batched, emitters): jax.jit(
         _solve_batch_impl if batched else _solve_one_impl,
         static_argnums=(0,),
-        compiler_options=_SPARSE_COMPILER_OPTIONS if classic else None,
+        compiler_options=options,
     )
     for batched in (False, True)
-    for classic in (False, True)
+    for emitters, options in _EMITTER_OPTIONS.items()
 }
-_solve_one, _solve_batch = _SOLVERS[False, False], _SOLVERS[True, False]
+_solve_one, _solve_batch = _SOLVERS[False, "fusion"], _SOLVERS[True, "fusion"]
 
 
 def _structure_arrays(graph: RoomPoseGraph) -> tuple:
@@ -278,12 +287,15 @@ def optimize(
     else:
         classic = (not batched and config.uses_dense(n)
                    and n * block_size(config) > _FUSION_DENSE_MAX_DOF)
+    emitters = "classic" if classic else "fusion"
+    if classic and plan is not None and plan.num_steps > _LONG_PLAN_STEPS:
+        emitters = "long"
     init_plan = None
     if config.init == "chordal" and not batched and plan is not None and structure_known:
         # the start's 3x3-block solves are sparse too
         init_plan = _cached(_structure_key(graph, 3), lambda: plan_sparse(graph, 3))
     args = (config, graph, plan) if init_plan is None else (config, graph, plan, init_plan)
-    params, info = _SOLVERS[batched, classic](*args)
+    params, info = _SOLVERS[batched, emitters](*args)
     solved = RoomPoseGraph(
         poses=Sim3(params), node_mask=graph.node_mask, anchor=graph.anchor, edges=graph.edges
     )
