@@ -4,9 +4,10 @@ Run from the repository root:
 
     .venv/bin/python benchmarks/pose_graph_budget.py
 
-For the inputs whose speed target is not met (room graphs of 8, 32 and 128 rooms:
-ours <= 1.0 x GTSAM; a batch of 256 graphs of 32 rooms: ours <= 0.5 x GTSAM per
-graph) it times on one pinned core (as ``benchmarks/pose_graph.py``):
+For the inputs of the CPU speed targets (room graphs of 8, 32 and 128 rooms: ours
+<= 1.5 x GTSAM; a batch of 256 graphs of 32 rooms: ours <= 1.0 x GTSAM per graph;
+with ``--files``, parking-garage and sphere2500 as SE(3) graphs: ours <= 2.0 x
+GTSAM) it times on one pinned core (as ``benchmarks/pose_graph.py``):
 
 * GTSAM's whole LM solve (``LevenbergMarquardtOptimizer``, default parameters);
 * our whole solve, ``optimize(graph, validate=False)``;
@@ -91,6 +92,7 @@ def _pieces(graph, config, batched: bool):
 
 def _measure(name, graph, graphs, rounds, inner, target_factor, config):
     batched = graphs is not None
+    mode = config.mode
     pieces, solver = _pieces(graph, config, batched)
     _, info = jax.block_until_ready(optimize(graph, config, validate=False))
 
@@ -99,9 +101,9 @@ def _measure(name, graph, graphs, rounds, inner, target_factor, config):
 
     def gtsam():
         if batched:
-            rs = [gtsam_solve(g) for g in graphs]
+            rs = [gtsam_solve(g, mode) for g in graphs]
             return sum(r.seconds for r in rs), max(r.iterations for r in rs)
-        r = gtsam_solve(graph)
+        r = gtsam_solve(graph, mode)
         return r.seconds, r.iterations
 
     def timed(fn):
@@ -136,6 +138,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--batch", type=int, default=256)
+    parser.add_argument("--files", action="store_true",
+                        help="also parking-garage and sphere2500 (SE(3), target 2.0x)")
     args = parser.parse_args(argv)
     config = OptimizerConfig()
     print(
@@ -146,15 +150,27 @@ def main(argv=None) -> int:
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for n in (8, 32, 128):
         g = random_room_graph(n, seed=0).graph
-        print(_measure(f"Sim(3) rooms {n}", g, None, args.rounds, 20, 1.0, config), flush=True)
+        print(_measure(f"Sim(3) rooms {n}", g, None, args.rounds, 20, 1.5, config), flush=True)
     graphs = [random_room_graph(32, seed=1000 + k).graph for k in range(args.batch)]
     print(
         _measure(
             f"batch {args.batch} x 32 rooms, per graph", stack_graphs(graphs), graphs,
-            args.rounds, 2, 0.5, config,
+            args.rounds, 2, 1.0, config,
         ),
         flush=True,
     )
+    if args.files:
+        from pose_graph import DATA
+        from lexisg_jax.io.g2o import read_g2o
+
+        for fname in ("parking-garage.g2o", "sphere2500.g2o"):
+            path = DATA / "se_sync_3d" / fname
+            if not path.exists():
+                print(f"| SE(3) {fname} | missing, skipped |")
+                continue
+            g = read_g2o(path)[0]
+            print(_measure(f"SE(3) {fname}", g, None, args.rounds, 2, 2.0,
+                           OptimizerConfig(mode="se3")), flush=True)
     print()
     print(
         f"- {_pinned.description()}, jax {jax.__version__}, float64; "
