@@ -26,3 +26,11 @@ def load() -> str:
 def report_head(title: str, command: str) -> list[str]:
     """A report's first lines: its title and the command that writes it."""
     return [f"# {title}", "", "Command (repository root):", "", "```", command, "```", ""]
+
+
+def write_report(lines: list[str], path) -> Path:
+    """Write a report's ``lines`` to ``path`` (folders made as needed); returns the path."""
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return out

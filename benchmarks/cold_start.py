@@ -234,10 +234,9 @@ def main() -> None:
         f"{cold_wall - warm_wall:.1f} s faster in wall time and {cold_cpu - warm_cpu:.1f} s in CPU time than the "
         "cold one.",
     ]
-    text = "\n".join(lines) + "\n"
-    print(text)
+    print("\n".join(lines))
     if args.write:
-        (ROOT / "benchmarks" / "results" / "cold_start.md").write_text(text)
+        _machine.write_report(lines, ROOT / "benchmarks" / "results" / "cold_start.md")
 
 
 if __name__ == "__main__":

@@ -152,9 +152,7 @@ def main(argv=None) -> int:
            "|---|---|---|---|---|---|"]
     md += [f"| {name} | {r['wall']:.1f} | {r['cpu']:.1f} | {r['par']:.2f} | {r['idle']:.0f} | "
            f"{r['load0']} -> {r['load1']} |" for name, r in rows]
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text("\n".join(md) + "\n", encoding="utf-8")
+    out = _machine.write_report(md, args.out)
     print(f"wrote {out}", flush=True)
     return 0
 

@@ -43,6 +43,8 @@ for p in (ROOT, ROOT / "benchmarks"):
     if str(p) not in sys.path:
         sys.path.insert(0, str(p))
 
+import _machine  # noqa: E402
+
 import paper_tables as pt  # noqa: E402
 
 from lexisg_jax.mapper.config import MapperConfig  # noqa: E402
@@ -175,9 +177,7 @@ def main(argv=None) -> int:
            "that run past a door, floor seen through doorways), so the split also fires on some rooms of the "
            "ordinary worlds; it is off by default (`MapperConfig(open_plan_split=True)` turns it on) because it "
            "trades recall for precision there too."]
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text("\n".join(md) + "\n", encoding="utf-8")
+    out = _machine.write_report(md, args.out)
     print(f"wrote {out} ({wall:.1f} s)", flush=True)
     return 0
 
