@@ -28,10 +28,17 @@ all), SE-Sync's objective ``f`` and its certificate (:func:`lexisg_jax.certify` 
 answer), LM iterations (ours: linear solves) and the time to the answer (median of the
 repeats for all four; ours warm and blocked until ready, compile reported apart).
 
-Outcome per graph (:func:`classify`), decided by GTSAM's answer and not by ours: *easy*
-where GTSAM from the start is certified at the lowest certified cost; otherwise *holds* (ours from chordal certified), *none
-certified* (no solver's answer is: the relaxation may not be tight there, so the
-claim cannot be checked) or *FAILS* (another answer certified, ours from chordal not).
+Per graph, once (a property of the graph): the value of SE-Sync's SDP relaxation by the
+Riemannian staircase (``certify(..., bound="staircase")`` from GTSAM's answer from the
+start), a proven lower bound on the global optimum ``f*``.
+
+Outcome per graph (:func:`classify`), decided by GTSAM's answer and the graph, not by
+ours: *easy* where GTSAM from the start is certified at the lowest certified cost;
+otherwise *holds* (ours from chordal certified there), *FAILS* (another answer certified,
+ours from chordal not), *not tight* (no answer certified, and the staircase reached the
+SDP optimum below every answer's ``f`` by more than :data:`NOT_TIGHT_RTOL`: no answer
+can be certified, proven; ours from chordal's proven gap to ``f*`` is reported) or
+*none certified* (nothing proven either way).
 GTSAM and XLA are pinned to one core (``_pinned``).
 """
 
@@ -73,6 +80,11 @@ TRANSLATION_SIGMA = 0.05
 #: rotation noise grid (rad per axis) of the 64-room walks, and their seeds
 ROOM_ROTATION_NOISES = (0.2, 0.25, 0.3, 0.35, 0.4)
 ROOM_SEEDS = (0, 1, 2)
+#: graphs up to this many poses get the staircase's SDP value (dense ``Q``)
+STAIRCASE_MAX_NODES = 400
+#: "not tight" where the SDP value is below every answer's f by more than this, relative
+NOT_TIGHT_RTOL = 1e-5
+OUTCOMES = ("easy", "holds", "not tight", "none certified", "FAILS")
 SE3 = OptimizerConfig(mode="se3")
 CHORDAL = OptimizerConfig(mode="se3", init="chordal")
 
@@ -182,14 +194,39 @@ def run_graph(name, graph, repeats):
         p, it, sec, comp = _ours(graph, config, repeats)
         runs.append((label, p, it, sec, comp))
     rows = []
+    live = int(onp.asarray(graph.node_mask).sum())
     for label, p, it, sec, comp in runs:
+        # The SDP value is the graph's: the staircase runs once, from GTSAM's answer.
+        bound = "staircase" if not rows and live <= STAIRCASE_MAX_NODES else "dual"
         t0 = time.perf_counter()
-        c = certify(graph, with_poses(p))
+        c = certify(graph, with_poses(p), bound=bound)
         rows.append(dict(graph=name, solver=label, cost=float(cost(with_poses(p), SE3)),
                          objective=float(c.objective), certified=bool(c.certified),
                          critical=bool(c.critical), eig=float(c.eigengap), iterations=it,
-                         seconds=sec, compile=comp, certify_s=time.perf_counter() - t0))
+                         seconds=sec, compile=comp, certify_s=time.perf_counter() - t0,
+                         lower_bound=float(c.lower_bound)))
+        if bound == "staircase":
+            rows[0].update(sdp_value=float(c.sdp_value), sdp_rank=int(c.sdp_rank),
+                           sdp_certified=bool(c.sdp_certified), sdp_s=rows[0]["certify_s"])
     return rows
+
+
+def not_tight(rows) -> bool:
+    """The staircase reached the SDP optimum (``S(Y) >= -eta I``) and its proven bound is
+    below every answer's ``f`` by more than :data:`NOT_TIGHT_RTOL`: none of these
+    answers is the SDP optimum, so none can be certified."""
+    s = rows[0]
+    if not s.get("sdp_certified"):
+        return False
+    best = min(r["objective"] for r in rows)
+    return s["lower_bound"] < best - NOT_TIGHT_RTOL * abs(best)
+
+
+def chordal_gap(rows) -> float:
+    """Ours from chordal's proven relative gap to ``f*``: ``(f - f_SDP) / f_SDP``, ``f``
+    the table's (its critical point of ``f``), ``f_SDP`` the staircase's bound."""
+    lb = rows[0]["lower_bound"]
+    return (rows[3]["objective"] - lb) / abs(lb)
 
 
 def classify(rows):
@@ -209,7 +246,9 @@ def classify(rows):
         return "easy"
     if at_optimum(chordal):
         return "holds"
-    return "FAILS" if certified else "none certified"
+    if certified:
+        return "FAILS"
+    return "not tight" if not_tight(rows) else "none certified"
 
 
 def _cell(r):
@@ -219,15 +258,24 @@ def _cell(r):
 
 
 HEADER = ("| graph | GTSAM from start | GTSAM from InitializePose3 | ours from odometry | "
-          "ours from chordal | chordal / start | chordal / InitializePose3 | outcome |\n"
-          "|---|---|---|---|---|---|---|---|")
+          "ours from chordal | chordal / start | chordal / InitializePose3 | "
+          "SDP bound / rank / s | chordal's gap | outcome |\n"
+          "|---|---|---|---|---|---|---|---|---|---|")
+
+
+def _sdp_cell(rows):
+    s = rows[0]
+    if "sdp_value" not in s:
+        return f"{s['lower_bound']:.6g} (dual) / - / -"
+    mark = "" if s["sdp_certified"] else " (not at the SDP optimum)"
+    return f"{s['lower_bound']:.6g}{mark} / {s['sdp_rank']} / {s['sdp_s']:.1f}"
 
 
 def _row(name, rows):
     s, i3, _, ch = rows
     return (f"| {name} | " + " | ".join(_cell(r) for r in rows)
             + f" | {ch['seconds'] / s['seconds']:.2f} | {ch['seconds'] / i3['seconds']:.2f} | "
-            f"{classify(rows)} |")
+            f"{_sdp_cell(rows)} | {chordal_gap(rows):.2e} | {classify(rows)} |")
 
 
 def _grid(args):
@@ -263,9 +311,27 @@ def summarise(results):
                      f"noise {min(fails) if fails else 'none of the grid'}"
                      + (f" (and at {', '.join(str(x) for x in sorted(fails))})"
                         if fails else ""))
-    for outcome in ("holds", "none certified", "FAILS"):
+    for outcome in OUTCOMES:
         names = [f"{f} s{s} {x}" for f, s, x, rows in results if classify(rows) == outcome]
         lines.append(f"{outcome}: {len(names)} graph(s)" + (f": {'; '.join(names)}" if names else ""))
+    loose = [rows for _, _, _, rows in results if classify(rows) == "not tight"]
+    if loose:
+        gaps = [chordal_gap(rows) for rows in loose]
+        lowest = sum(rows[3]["objective"] <= min(r["objective"] for r in rows) * (1 + 1e-6)
+                     for rows in loose)
+        sdp_gaps = [(min(r["objective"] for r in rows) - rows[0]["lower_bound"])
+                    / abs(rows[0]["lower_bound"]) for rows in loose]
+        lines.append(f"not tight ({len(loose)} graphs): best answer's f above the SDP value by "
+                     f"{min(sdp_gaps):.2e}-{max(sdp_gaps):.2e} relative; ours from chordal's proven gap "
+                     f"to f*: median {statistics.median(gaps):.2e}, worst {max(gaps):.2e}; ours "
+                     f"from chordal has the lowest f (1e-6) on {lowest} of {len(loose)}")
+    sdp_s = [rows[0]["sdp_s"] for _, _, _, rows in results if "sdp_s" in rows[0]]
+    if sdp_s:
+        lines.append(f"staircase (certify(..., bound='staircase') from GTSAM's answer, first call "
+                     f"compiles): median {statistics.median(sdp_s):.1f} s, worst {max(sdp_s):.1f} s;"
+                     f" reached the SDP optimum on "
+                     f"{sum(rows[0]['sdp_certified'] for _, _, _, rows in results if 'sdp_s' in rows[0])}"
+                     f" of {len(sdp_s)}")
     hard = [rows for _, _, _, rows in results if classify(rows) == "holds"]
     if hard:
         r0 = [rows[3]["seconds"] / rows[0]["seconds"] for rows in hard]

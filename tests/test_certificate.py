@@ -230,3 +230,114 @@ def test_newton_blocks_of_the_refinement_equal_the_hessian_of_f():
     np.testing.assert_allclose(newton, blocks, atol=1e-9)
     np.testing.assert_allclose(np.asarray(g), np.asarray(jax.grad(half_f)(jnp.zeros(6 * n))).reshape(n, 6),
                                atol=1e-10)
+
+
+def test_dual_bound_is_below_the_certified_optimum_and_equals_it_where_certified():
+    truth, start = _ring(noise=0.02)
+    ok, bad = lexisg_jax.certify(truth), lexisg_jax.certify(truth, start)
+    f_star = float(ok.objective)  # certified: the global optimum of f
+    assert float(ok.lower_bound) == pytest.approx(f_star, rel=1e-9)
+    assert float(ok.lower_bound) <= f_star
+    assert float(bad.lower_bound) <= f_star < float(bad.objective)
+    n = 12
+    dual = float(bad.objective) + 3 * n * float(bad.min_eigenvalue)
+    assert dual < 0.0 and float(bad.lower_bound) == 0.0  # f >= 0: Q is positive semidefinite
+    assert np.isinf(float(bad.gap))
+    near = lexisg_jax.certify(*_ring(noise=1.2, seed=1))  # not certified, positive bound
+    assert not bool(near.certified) and 0.0 < float(near.lower_bound) < float(near.objective)
+    assert float(near.lower_bound) == pytest.approx(
+        float(near.objective) + 3 * n * float(near.min_eigenvalue), rel=1e-12)
+    assert float(near.gap) * float(near.lower_bound) == pytest.approx(
+        float(near.objective_at_solution) - float(near.lower_bound), rel=1e-12)
+    assert np.isnan(float(ok.sdp_value)) and int(ok.sdp_rank) == 0
+
+
+@pytest.mark.slow  # the staircase's trust-region program compiles (~8 s on the shared VM)
+def test_staircase_reaches_the_certified_optimum_from_a_local_minimum():
+    # Tight: the truth's basin is certified; from the winding minimum (not certified)
+    # the staircase climbs in rank and ends at the same value, the SDP optimum.
+    truth, start = _ring(noise=0.02)
+    ok = lexisg_jax.certify(truth)
+    dual = lexisg_jax.certify(truth, start)
+    stair = lexisg_jax.certify(truth, start, bound="staircase")
+    assert bool(ok.certified) and not bool(stair.certified)
+    assert float(ok.lower_bound) == pytest.approx(float(ok.objective), rel=1e-9)
+    assert float(ok.lower_bound) <= float(ok.objective)
+    assert bool(stair.sdp_certified) and int(stair.sdp_rank) > 3
+    assert float(stair.sdp_value) == pytest.approx(float(ok.objective), rel=1e-8)
+    assert float(stair.lower_bound) == pytest.approx(float(ok.objective), rel=1e-8)
+    assert float(dual.lower_bound) < float(stair.lower_bound)  # the dual bound is weaker
+    assert float(stair.gap) == pytest.approx(
+        (float(stair.objective_at_solution) - float(stair.lower_bound)) / float(stair.lower_bound))
+
+
+@pytest.mark.slow  # the staircase's trust-region program compiles (~8 s on the shared VM)
+def test_where_the_relaxation_is_not_tight_the_bound_is_below_every_critical_point():
+    # A ring with 0.8 rad of rotation noise per axis: two distinct critical points of f,
+    # neither certified; the SDP value (staircase on an independent numpy Q) lies below
+    # both, and its certificate at the last rank holds.
+    from lexisg_jax.optim import relaxation
+
+    truth, start = _ring(noise=0.8, seed=1)
+    found = [lexisg_jax.certify(truth, g) for g in (truth, start)]
+    assert all(bool(c.critical) and not bool(c.certified) for c in found)
+    fs = [float(c.objective) for c in found]
+    assert abs(fs[0] - fs[1]) > 1.0
+    q = _dense_q(truth)
+    rot = np.asarray(start.poses.as_matrix())[np.asarray(start.node_mask), :3, :3]
+    eta = float(found[0].eta)
+    sdp = relaxation.staircase(jnp.asarray(q), jnp.asarray(rot), eta, 1e-8)
+    y = np.asarray(sdp.y)
+    n = rot.shape[0]
+    blocks = y.reshape(y.shape[0], n, 3).transpose(1, 0, 2)
+    np.testing.assert_allclose(np.einsum("npa,npb->nab", blocks, blocks),
+                               np.broadcast_to(np.eye(3), (n, 3, 3)), atol=1e-10)
+    assert np.abs(y[sdp.rank:]).max() == 0.0 and sdp.rank > 3
+    z = y.T @ y
+    assert sdp.value == pytest.approx(np.trace(q @ z), rel=1e-10)
+    lam = np.zeros_like(q)
+    for k in range(0, 3 * n, 3):
+        blk = (z @ q)[k:k + 3, k:k + 3]
+        lam[k:k + 3, k:k + 3] = 0.5 * (blk + blk.T)
+    lmin = np.linalg.eigvalsh(q - lam)[0]
+    assert sdp.certified and lmin >= -eta
+    assert sdp.bound == pytest.approx(sdp.value + 3 * n * min(0.0, lmin), rel=1e-9)
+    for c in found:  # dual bound <= staircase bound < every critical point's f
+        assert float(c.lower_bound) <= sdp.bound
+        assert sdp.bound < float(c.objective) * (1 - 1e-3)
+    stair = lexisg_jax.certify(truth, start, bound="staircase")
+    assert float(stair.lower_bound) == pytest.approx(sdp.bound, rel=1e-7)
+
+
+def test_certify_names_the_field_of_an_invalid_bound_request():
+    truth, _ = _ring()
+    with pytest.raises(LexisgError, match=r"bound: expected 'dual' or 'staircase'"):
+        lexisg_jax.certify(truth, bound="sdp")
+    with pytest.raises(LexisgError, match=r"max_rank: expected an integer of at least 4"):
+        lexisg_jax.certify(truth, bound="staircase", max_rank=3)
+    with pytest.raises(LexisgError, match=r"bound: 'staircase' forms Q densely"):
+        lexisg_jax.certify(truth, bound="staircase", method="lobpcg")
+
+
+@pytest.mark.slow  # one LM program, the certificate's and the staircase's compile (~1 min)
+def test_cli_certify_prints_the_proven_bound_where_not_certified(capsys, tmp_path):
+    import re
+
+    from lexisg_jax.cli import EXIT_OK, main
+    from lexisg_jax.io.g2o import write_g2o
+
+    truth, start = _ring(noise=1.2, seed=1)  # the relaxation is not tight here
+    src = tmp_path / "ring.g2o"
+    write_g2o(src, start)
+    assert main(["optimize", str(src), "--init", "chordal", "--certify",
+                 "--out", str(tmp_path / "solved.g2o")]) == EXIT_OK
+    text = capsys.readouterr().out
+    assert "NOT certified" in text
+    m = re.search(r"proven lower bound on the global optimum of the SE-Sync objective "
+                  r"([0-9.e+-]+) \(SDP value by the Riemannian staircase at rank (\d+), .*\); "
+                  r"the solution's objective is ([0-9.e+-]+) relative above it", text)
+    assert m, text
+    want = lexisg_jax.certify(truth, bound="staircase")
+    assert bool(want.sdp_certified)
+    assert float(m.group(1)) == pytest.approx(float(want.lower_bound), rel=1e-6)
+    assert float(m.group(3)) > 0

@@ -65,5 +65,27 @@ def cmd_optimize(args: argparse.Namespace) -> int:
                f"{float(cert.eigengap):.3e}, tolerance {float(cert.eta):.1e}); SE-Sync objective "
                f"{float(cert.objective):.10g} (at the solution {float(cert.objective_at_solution):.10g}), "
                f"{time.perf_counter() - t0:.2f} s")
+        if not bool(cert.certified):
+            _print_bound(graph, solved, cert)
     _print(f"wrote {args.output}")
     return EXIT_OK
+
+
+def _print_bound(graph, solved, cert) -> None:
+    """The proven lower bound on the global optimum of an uncertified answer: the SDP
+    value by the Riemannian staircase where ``Q`` fits densely, else the dual bound."""
+    import jax
+
+    from ..optim import certify
+    from ..optim.certificate import _DENSE_MAX_NODES
+
+    how = "dual bound of the certificate matrix"
+    if int(jax.numpy.sum(graph.node_mask)) <= _DENSE_MAX_NODES:
+        t0 = time.perf_counter()
+        cert = jax.block_until_ready(certify(graph, solved, bound="staircase"))
+        how = (f"SDP value by the Riemannian staircase at rank {int(cert.sdp_rank)}"
+               + ("" if bool(cert.sdp_certified) else ", not at the SDP optimum")
+               + f", {time.perf_counter() - t0:.2f} s")
+    _print(f"proven lower bound on the global optimum of the SE-Sync objective "
+           f"{float(cert.lower_bound):.10g} ({how}); the solution's objective is "
+           f"{float(cert.gap):.3e} relative above it")

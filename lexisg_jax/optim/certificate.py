@@ -59,7 +59,7 @@ from jax.experimental.sparse.linalg import lobpcg_standard
 from ..errors import field_error
 from ..graph import RoomPoseGraph
 from ..sim3 import Sim3
-from . import sparse_cholesky
+from . import relaxation, sparse_cholesky
 from .config import OptimizerConfig
 from .initialisation import isotropic_weights
 
@@ -93,6 +93,22 @@ class Certificate:
     critical: jax.Array
     """``()`` bool: the refinement reached a critical point of ``f`` (gradient below its
     tolerance). If not, ``certified = False`` proves nothing either way."""
+    lower_bound: jax.Array
+    """``()`` a proven lower bound on the global optimum ``f*`` of ``f``: the dual bound
+    ``objective + 3n min(0, min_eigenvalue)`` (``objective`` to within ``3n eta`` when
+    certified), or the Riemannian staircase's bound on the SDP value when it is larger
+    (``bound="staircase"``)."""
+    gap: jax.Array
+    """``()`` ``(objective_at_solution - lower_bound) / |lower_bound|``: the solution's
+    ``f`` is proven to be within this fraction of ``f*``."""
+    sdp_value: jax.Array
+    """``()`` the staircase's ``F`` at its last critical point (the SDP value when
+    ``sdp_certified``); NaN unless ``bound="staircase"``."""
+    sdp_rank: jax.Array
+    """``()`` the rank at which the staircase stopped (0 unless ``bound="staircase"``)."""
+    sdp_certified: jax.Array
+    """``()`` bool: ``S(Y) >= -eta I`` at the staircase's last rank, so ``sdp_value`` is
+    the SDP optimum and ``lower_bound`` is within ``3n eta`` of it."""
 
 
 class _Data(SimpleNamespace):
@@ -356,21 +372,29 @@ def _dense_indices(n: int, anchor: int):
 
 
 @jax.jit
-def _verify_dense(rot, trans, d, lam_blocks, tr, rr):
-    """``S`` densely (the Schur complement of ``M`` on the rotation rows): its smallest
-    eigenvalue, and the smallest off the null space ``R^T``."""
-    diag, hij = _m_blocks(d, lam_blocks, 0.0)
-    n = rot.shape[0]
+def _dense_q(d, tr, rr):
+    """SE-Sync's ``Q`` ``(3n, 3n)`` densely: the Schur complement of ``M`` (with
+    ``Lambda = 0``) on the rotation rows."""
+    n = rr.shape[0] // 3
+    diag, hij = _m_blocks(d, jnp.zeros((n, 3, 3), d.tau.dtype), 0.0)
     m = jnp.zeros((n, 4, n, 4), diag.dtype)
     m = m.at[jnp.arange(n), :, jnp.arange(n), :].add(diag[:n])
     m = m.at[d.i, :, d.j, :].add(hij).at[d.j, :, d.i, :].add(jnp.swapaxes(hij, -1, -2))
     m = m.reshape(4 * n, 4 * n)
     mtt, mtr, mrr = m[tr][:, tr], m[tr][:, rr], m[rr][:, rr]
-    s = mrr - mtr.T @ jnp.linalg.solve(mtt, mtr)
-    s = 0.5 * (s + s.T)
-    evals, evecs = jnp.linalg.eigh(s)
-    q = jnp.linalg.qr(_null_space(rot))[0]
-    off_null = jnp.sum((q.T @ evecs) ** 2, axis=0) < 0.5
+    q = mrr - mtr.T @ jnp.linalg.solve(mtt, mtr)
+    return 0.5 * (q + q.T)
+
+
+@jax.jit
+def _verify_dense(rot, q, lam_blocks):
+    """The smallest eigenvalue of ``S = Q - SymBlockDiag(Lambda)``, and the smallest off
+    the null space ``R^T``."""
+    n = rot.shape[0]
+    blk = jnp.zeros((n, 3, n, 3), q.dtype).at[jnp.arange(n), :, jnp.arange(n), :].set(lam_blocks)
+    evals, evecs = jnp.linalg.eigh(q - blk.reshape(3 * n, 3 * n))
+    q0 = jnp.linalg.qr(_null_space(rot))[0]
+    off_null = jnp.sum((q0.T @ evecs) ** 2, axis=0) < 0.5
     return evals[0], jnp.min(jnp.where(off_null, evals, jnp.inf))
 
 
@@ -416,8 +440,8 @@ def _our_cost(graph: RoomPoseGraph, poses: jax.Array) -> jax.Array:
 
 
 def certify(graph: RoomPoseGraph, solution: RoomPoseGraph | Sim3 | None = None, *,
-            tolerance: float = 1e-6, method: str = "auto",
-            lobpcg_iterations: int = 300) -> Certificate:
+            tolerance: float = 1e-6, method: str = "auto", bound: str = "dual",
+            max_rank: int = 10, lobpcg_iterations: int = 300) -> Certificate:
     """SE-Sync's global-optimality certificate of ``solution`` for ``graph`` (SE(3)).
 
     ``solution``: the graph :func:`~lexisg_jax.optim.optimize` returned, or its poses
@@ -438,6 +462,10 @@ def certify(graph: RoomPoseGraph, solution: RoomPoseGraph | Sim3 | None = None, 
     """
     if method not in ("auto", "dense", "lobpcg"):
         raise field_error("method", None, f"expected 'auto', 'dense' or 'lobpcg', got {method!r}")
+    if bound not in ("dual", "staircase"):
+        raise field_error("bound", None, f"expected 'dual' or 'staircase', got {bound!r}")
+    if not (isinstance(max_rank, int) and max_rank >= 4):
+        raise field_error("max_rank", None, f"expected an integer of at least 4, got {max_rank!r}")
     if solution is None:
         solution = graph
     poses = solution.poses if isinstance(solution, RoomPoseGraph) else solution
@@ -448,6 +476,10 @@ def certify(graph: RoomPoseGraph, solution: RoomPoseGraph | Sim3 | None = None, 
     d = _problem(graph, poses)
     n = d.n
     dense = method == "dense" or (method == "auto" and n <= _DENSE_MAX_NODES)
+    if bound == "staircase" and not dense:
+        raise field_error("bound", None, f"'staircase' forms Q densely: at most "
+                          f"{_DENSE_MAX_NODES} live nodes with method='auto' or 'dense' "
+                          f"(this graph: {n} with method={method!r}); use bound='dual'")
     data = _Edges(i=jnp.asarray(d.i), j=jnp.asarray(d.j), anchor=jnp.asarray(d.anchor),
                   rz=jnp.asarray(d.rz), tz=jnp.asarray(d.tz), tau=jnp.asarray(d.tau),
                   kappa=jnp.asarray(d.kappa))
@@ -462,7 +494,8 @@ def certify(graph: RoomPoseGraph, solution: RoomPoseGraph | Sim3 | None = None, 
     lam_blocks = _lambda_blocks(rot, trans, data)
     eta = tolerance * scale
     if dense:
-        min_eig, gap = _verify_dense(rot, trans, data, lam_blocks, *_dense_indices(n, d.anchor))
+        q = _dense_q(data, *_dense_indices(n, d.anchor))
+        min_eig, gap = _verify_dense(rot, q, lam_blocks)
         certified = bool(min_eig >= -eta)
     else:
         plan4 = sparse_cholesky.plan_sparse(_structure(n + 1, d.i, d.j, n), 4)
@@ -479,10 +512,28 @@ def certify(graph: RoomPoseGraph, solution: RoomPoseGraph | Sim3 | None = None, 
     # Largest rotation angle between the two sets: cos = (tr(R0^T R) - 1) / 2.
     cos = (onp.einsum("nab,nab->n", onp.asarray(rot0), onp.asarray(rot)) - 1.0) / 2.0
     ang = jnp.asarray(onp.max(onp.arccos(onp.clip(cos, -1.0, 1.0))))
+    f = float(sesync_objective(rot, trans, data))
+    # the dual bound of Lambda(R*): tr(Lambda) = f, tr(Z) = 3n; and f >= 0 (Q >= 0)
+    lower = max(f + 3 * n * min(0.0, float(min_eig)), 0.0)
+    sdp = SimpleNamespace(value=onp.nan, rank=0, certified=False)
+    if bound == "staircase":
+        sdp = relaxation.staircase(q, rot, eta, 1e-10 * (scale + tscale) * onp.sqrt(n),
+                                   max_rank=max_rank)
+        lower = max(lower, sdp.bound)
+    f_sol = float(f_sol)
     return Certificate(
         certified=jnp.asarray(certified), min_eigenvalue=jnp.asarray(min_eig),
         eigengap=jnp.asarray(gap), eta=jnp.asarray(eta),
-        objective=sesync_objective(rot, trans, data), objective_at_solution=f_sol,
+        objective=jnp.asarray(f), objective_at_solution=jnp.asarray(f_sol),
         cost=_our_cost(graph, poses), rotation_change=ang, refinement_steps=jnp.asarray(steps),
-        critical=jnp.asarray(critical),
+        critical=jnp.asarray(critical), lower_bound=jnp.asarray(lower),
+        gap=jnp.asarray(_relative_gap(f_sol, lower)), sdp_value=jnp.asarray(sdp.value),
+        sdp_rank=jnp.asarray(sdp.rank), sdp_certified=jnp.asarray(sdp.certified),
     )
+
+
+def _relative_gap(f: float, lower: float) -> float:
+    """``(f - lower) / |lower|`` (0 where both are 0)."""
+    if lower == 0.0:
+        return 0.0 if f == 0.0 else onp.inf
+    return (f - lower) / abs(lower)
