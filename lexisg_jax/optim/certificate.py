@@ -41,6 +41,19 @@ solves with it apply ``(S + sigma I)^-1``. The minimum eigenvalue comes from LOB
 (``jax.experimental.sparse.linalg.lobpcg_standard``) on that shifted inverse with the
 known null space ``R*^T`` projected out (or, when the test fails, a shift that makes
 it definite). Small graphs form ``S`` densely and use ``eigh`` (``method="dense"``).
+
+Lower bound on the global optimum (``Certificate.lower_bound``; proofs in
+:mod:`.relaxation`). Where the answer is not certified, the certificate still bounds
+``f*`` from below: ``bound="dual"`` (default, no extra work) gives ``max(0, f + 3n
+min(0, min_eigenvalue))``, ``f`` to within ``3n eta`` when certified (with
+``method="lobpcg"`` the eigenvalue is LOBPCG's estimate: the bound holds to its
+convergence); ``bound="staircase"`` gives the value ``f_SDP <= f*`` of SE-Sync's
+semidefinite relaxation by the Riemannian staircase (dense ``Q``: at most 400 live
+nodes; larger graphs get the dual bound only). Where the relaxation is not tight
+(large rotation noise) ``f_SDP < f*``, and no answer can be certified; the bound then
+says how close the answer is. ``gap = (objective_at_solution - lower_bound) /
+lower_bound``. Both are about SE-Sync's ``f``, not our cost: ``f`` at our cost's
+minimiser lies above ``f*`` even where the refined point is certified.
 """
 
 from __future__ import annotations
@@ -449,11 +462,15 @@ def certify(graph: RoomPoseGraph, solution: RoomPoseGraph | Sim3 | None = None, 
     poses). ``tolerance``: ``eta`` relative to the largest eigenvalue of the blocks of
     ``Lambda`` (module docstring). ``method``: ``"dense"`` (form ``S``, ``eigh``),
     ``"lobpcg"`` (sparse Cholesky of ``M`` and LOBPCG) or ``"auto"`` (dense up to 400
-    live nodes). Host-side (not jittable): it validates the graph, plans the sparse
+    live nodes). ``bound``: how ``lower_bound`` is proven, ``"dual"`` (the certificate
+    matrix's eigenvalue; no extra work) or ``"staircase"`` (SE-Sync's SDP value by the
+    Riemannian staircase up to rank ``max_rank``; dense ``Q``, at most 400 live nodes;
+    seconds on graphs of a hundred poses once compiled). Host-side (not jittable): it
+    validates the graph, plans the sparse
     structure and iterates Gauss-Newton on ``f`` until its gradient is below ``1e-10``
     times the largest weighted degree (``sum kappa + sum tau``) or ``f`` stops decreasing. Raises
-    :class:`~lexisg_jax.LexisgError` for stacked or disconnected graphs and for edges
-    that measure a scale.
+    :class:`~lexisg_jax.LexisgError` for stacked or disconnected graphs, for edges
+    that measure a scale and for an unknown ``bound`` or ``method``.
 
     >>> from lexisg_jax.optim import certify, optimize, OptimizerConfig  # doctest: +SKIP
     >>> solved, _ = optimize(graph, OptimizerConfig(mode="se3", init="chordal"))
