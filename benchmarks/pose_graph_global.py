@@ -212,14 +212,15 @@ def run_graph(name, graph, repeats):
 
 
 def not_tight(rows) -> bool:
-    """The staircase reached the SDP optimum (``S(Y) >= -eta I``) and its proven bound is
-    below every answer's ``f`` by more than :data:`NOT_TIGHT_RTOL`: none of these
-    answers is the SDP optimum, so none can be certified."""
+    """The staircase reached the SDP optimum (``S(Y) >= -eta I``) and its value ``F(Y)``
+    (a feasible point's: an upper bound on the SDP value) is below every answer's ``f``
+    by more than :data:`NOT_TIGHT_RTOL`: none of these answers is the SDP optimum, so
+    none can be certified."""
     s = rows[0]
     if not s.get("sdp_certified"):
         return False
     best = min(r["objective"] for r in rows)
-    return s["lower_bound"] < best - NOT_TIGHT_RTOL * abs(best)
+    return s["sdp_value"] < best - NOT_TIGHT_RTOL * abs(best)
 
 
 def chordal_gap(rows) -> float:
@@ -268,7 +269,7 @@ def _sdp_cell(rows):
     if "sdp_value" not in s:
         return f"{s['lower_bound']:.6g} (dual) / - / -"
     mark = "" if s["sdp_certified"] else " (not at the SDP optimum)"
-    return f"{s['lower_bound']:.6g}{mark} / {s['sdp_rank']} / {s['sdp_s']:.1f}"
+    return f"{s['lower_bound']:.7g}{mark} / {s['sdp_rank']} / {s['sdp_s']:.1f}"
 
 
 def _row(name, rows):
@@ -319,8 +320,8 @@ def summarise(results):
         gaps = [chordal_gap(rows) for rows in loose]
         lowest = sum(rows[3]["objective"] <= min(r["objective"] for r in rows) * (1 + 1e-6)
                      for rows in loose)
-        sdp_gaps = [(min(r["objective"] for r in rows) - rows[0]["lower_bound"])
-                    / abs(rows[0]["lower_bound"]) for rows in loose]
+        sdp_gaps = [(min(r["objective"] for r in rows) - rows[0]["sdp_value"])
+                    / abs(rows[0]["sdp_value"]) for rows in loose]
         lines.append(f"not tight ({len(loose)} graphs): best answer's f above the SDP value by "
                      f"{min(sdp_gaps):.2e}-{max(sdp_gaps):.2e} relative; ours from chordal's proven gap "
                      f"to f*: median {statistics.median(gaps):.2e}, worst {max(gaps):.2e}; ours "
