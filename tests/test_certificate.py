@@ -209,6 +209,7 @@ def test_newton_blocks_of_the_refinement_equal_the_hessian_of_f():
     import jax
 
     from lexisg_jax.optim import certificate as c
+    from lexisg_jax.optim import sesync_refinement as gn
 
     truth, _ = _ring(n=5, noise=0.3)
     d = c._problem(truth, truth.poses.wxyz_xyz_logs)
@@ -220,11 +221,11 @@ def test_newton_blocks_of_the_refinement_equal_the_hessian_of_f():
     def half_f(x):
         x = x.reshape(n, 6)
         r = rot @ jax.vmap(lambda w: jaxlie.SO3.exp(w).as_matrix())(x[:, 3:])
-        return 0.5 * c.sesync_objective(r, trans + x[:, :3], data)
+        return 0.5 * gn.sesync_objective(r, trans + x[:, :3], data)
 
     h = np.asarray(jax.hessian(half_f)(jnp.zeros(6 * n))).reshape(n, 6, n, 6)
-    diag, _, g = c._gn_system(rot, trans, data)
-    newton = np.asarray(diag.at[:, 3:, 3:].add(c._second_order_blocks(rot, trans, data)))
+    diag, _, g = gn._gn_system(rot, trans, data)
+    newton = np.asarray(diag.at[:, 3:, 3:].add(gn._second_order_blocks(rot, trans, data)))
     blocks = np.stack([h[k, :, k, :] for k in range(n)])
     assert np.abs(blocks - np.asarray(diag)).max() > 1.0  # Gauss-Newton alone is off
     np.testing.assert_allclose(newton, blocks, atol=1e-9)
