@@ -25,10 +25,11 @@ What is proven. For every block-diagonal symmetric ``Lambda`` and every feasible
 lambda_min(Q - Lambda))``, because ``tr(Z) = 3n``. With ``Lambda = Lambda(Y)``,
 ``tr(Lambda(Y)) = F(Y)`` for any ``Y`` (trace of the diagonal blocks of ``Y^T Y Q``),
 so ``F(Y) + 3n min(0, lambda_min(S(Y)))`` is a lower bound on ``f_SDP``, hence on
-``f*``, at any ``Y``, critical or not; the staircase reports that bound at its last
-rank, which equals ``F(Y)`` to within ``3n eta`` when ``S(Y) >= -eta I``. The
-eigenvalue comes from a dense ``eigh`` (exact to rounding), so ``Q`` is formed
-densely: graphs up to ``_DENSE_MAX_NODES`` live nodes of :mod:`.certificate`.
+``f*``, at any ``Y``, critical or not; the staircase reports the largest such bound
+over its ranks, which equals ``F(Y)`` to within ``3n eta`` when the last rank ends with
+``S(Y) >= -eta I``. The eigenvalue comes from a dense ``eigh`` (exact to rounding), so
+``Q`` is formed densely: :func:`~lexisg_jax.optim.certify` runs the staircase on graphs
+of up to 400 live nodes.
 
 All iterations run in one jitted program per graph size: ``Y`` is held at the largest
 rank with the rows above the current rank zero and their gradient masked (the polar
@@ -39,6 +40,7 @@ from __future__ import annotations
 
 from functools import partial
 from types import SimpleNamespace
+
 import jax
 import numpy as onp
 from jax import lax
