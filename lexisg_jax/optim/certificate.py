@@ -41,6 +41,19 @@ solves with it apply ``(S + sigma I)^-1``. The minimum eigenvalue comes from LOB
 (``jax.experimental.sparse.linalg.lobpcg_standard``) on that shifted inverse with the
 known null space ``R*^T`` projected out (or, when the test fails, a shift that makes
 it definite). Small graphs form ``S`` densely and use ``eigh`` (``method="dense"``).
+
+Lower bound on the global optimum (``Certificate.lower_bound``; proofs in
+:mod:`.relaxation`). Where the answer is not certified, the certificate still bounds
+``f*`` from below: ``bound="dual"`` (default, no extra work) gives ``max(0, f + 3n
+min(0, min_eigenvalue))``, ``f`` to within ``3n eta`` when certified (with
+``method="lobpcg"`` the eigenvalue is LOBPCG's estimate: the bound holds to its
+convergence); ``bound="staircase"`` gives the value ``f_SDP <= f*`` of SE-Sync's
+semidefinite relaxation by the Riemannian staircase (dense ``Q``: at most 400 live
+nodes; larger graphs get the dual bound only). Where the relaxation is not tight
+(large rotation noise) ``f_SDP < f*``, and no answer can be certified; the bound then
+says how close the answer is. ``gap = (objective_at_solution - lower_bound) /
+lower_bound``. Both are about SE-Sync's ``f``, not our cost: ``f`` at our cost's
+minimiser lies above ``f*`` even where the refined point is certified.
 """
 
 from __future__ import annotations
@@ -51,7 +64,6 @@ from types import SimpleNamespace
 
 import jax
 import jax_dataclasses as jdc
-import jaxlie
 import numpy as onp
 from jax import numpy as jnp
 from jax.experimental.sparse.linalg import lobpcg_standard
@@ -59,7 +71,8 @@ from jax.experimental.sparse.linalg import lobpcg_standard
 from ..errors import field_error
 from ..graph import RoomPoseGraph
 from ..sim3 import Sim3
-from . import sparse_cholesky
+from . import relaxation, sparse_cholesky
+from .sesync_refinement import _optimal_translations, _refine, sesync_objective
 from .config import OptimizerConfig
 from .initialisation import isotropic_weights
 
@@ -93,6 +106,22 @@ class Certificate:
     critical: jax.Array
     """``()`` bool: the refinement reached a critical point of ``f`` (gradient below its
     tolerance). If not, ``certified = False`` proves nothing either way."""
+    lower_bound: jax.Array
+    """``()`` a proven lower bound on the global optimum ``f*`` of ``f``: the dual bound
+    ``objective + 3n min(0, min_eigenvalue)`` (``objective`` to within ``3n eta`` when
+    certified), or the Riemannian staircase's bound on the SDP value when it is larger
+    (``bound="staircase"``)."""
+    gap: jax.Array
+    """``()`` ``(objective_at_solution - lower_bound) / |lower_bound|``: the solution's
+    ``f`` is proven to be within this fraction of ``f*``."""
+    sdp_value: jax.Array
+    """``()`` the staircase's ``F`` at its last critical point (the SDP value when
+    ``sdp_certified``); NaN unless ``bound="staircase"``."""
+    sdp_rank: jax.Array
+    """``()`` the rank at which the staircase stopped (0 unless ``bound="staircase"``)."""
+    sdp_certified: jax.Array
+    """``()`` bool: ``S(Y) >= -eta I`` at the staircase's last rank, so ``sdp_value`` is
+    the SDP optimum and ``lower_bound`` is within ``3n eta`` of it."""
 
 
 class _Data(SimpleNamespace):
@@ -171,152 +200,6 @@ def _structure(n: int, i, j, anchor: int):
                            node_mask=onp.ones(n, bool), anchor=onp.asarray(anchor))
 
 
-@jax.jit
-def sesync_objective(rot, trans, d) -> jax.Array:
-    """SE-Sync's ``f`` at rotations ``(n, 3, 3)`` and translations ``(n, 3)``."""
-    i, j = d.i, d.j
-    er = rot[j] - rot[i] @ d.rz
-    et = trans[j] - trans[i] - jnp.einsum("eab,eb->ea", rot[i], d.tz)
-    return jnp.sum(d.kappa * jnp.sum(er ** 2, axis=(1, 2))) + jnp.sum(d.tau * jnp.sum(et ** 2, -1))
-
-
-# --- Gauss-Newton on f -----------------------------------------------------------------
-
-
-_GENERATORS = onp.stack([onp.cross(onp.eye(3)[k], -onp.eye(3)) for k in range(3)])
-"""``[e_k]x`` for ``k = 0, 1, 2`` (``[w]x v = w x v``)."""
-
-
-def _gn_system(rot, trans, d):
-    """Gauss-Newton blocks of ``f`` in ``(dt, omega)`` per node (``R <- R Exp(omega)``,
-    ``t <- t + dt``): residuals ``(sqrt(kappa) vec(R_j - R_i R~), sqrt(tau) (t_j - t_i -
-    R_i t~))`` and their Jacobians in closed form."""
-    dt = rot.dtype
-    gk = jnp.asarray(_GENERATORS, dt)
-    ri, rj = rot[d.i], rot[d.j]
-    sk, st = jnp.sqrt(d.kappa)[:, None, None], jnp.sqrt(d.tau)[:, None, None]
-    e = d.i.shape[0]
-    res = jnp.concatenate([
-        sk[:, :, 0] * (rj - ri @ d.rz).reshape(e, 9),
-        st[:, :, 0] * (trans[d.j] - trans[d.i] - jnp.einsum("eab,eb->ea", ri, d.tz))], -1)
-    # d vec(R_i Exp(w) R~) / dw_k = vec(R_i G_k R~); d (R_i Exp(w) t~) / dw_k = R_i G_k t~
-    dri = jnp.einsum("eab,kbc,ecd->eadk", ri, gk, d.rz).reshape(e, 9, 3)
-    drj = jnp.einsum("eab,kbc->eack", rj, gk).reshape(e, 9, 3)
-    dti = jnp.einsum("eab,kbc,ec->eak", ri, gk, d.tz)
-    eye = jnp.broadcast_to(jnp.eye(3, dtype=dt), (e, 3, 3))
-    zero = jnp.zeros((e, 9, 3), dt)
-    ja = jnp.concatenate([jnp.concatenate([zero, -sk * dri], -1),
-                          jnp.concatenate([-st * eye, -st * dti], -1)], 1)
-    jb = jnp.concatenate([jnp.concatenate([zero, sk * drj], -1),
-                          jnp.concatenate([st * eye, jnp.zeros((e, 3, 3), dt)], -1)], 1)
-    hii = jnp.einsum("eki,ekj->eij", ja, ja)
-    hjj = jnp.einsum("eki,ekj->eij", jb, jb)
-    hij = jnp.einsum("eki,ekj->eij", ja, jb)
-    n = rot.shape[0]
-    g = jax.ops.segment_sum(jnp.einsum("eki,ek->ei", ja, res), d.i, n) + jax.ops.segment_sum(
-        jnp.einsum("eki,ek->ei", jb, res), d.j, n)
-    diag = jax.ops.segment_sum(hii, d.i, n) + jax.ops.segment_sum(hjj, d.j, n)
-    return diag, hij, g
-
-
-def _dense_solve(diag, hij, rhs, i, j, fixed):
-    """Solve the block system (blocks ``b x b``) densely; ``fixed`` nodes get 0."""
-    n, b = rhs.shape
-    keep = (~fixed).astype(diag.dtype)
-    fe = (keep[i] * keep[j])[:, None, None]
-    eye = jnp.eye(b, dtype=diag.dtype)
-    diag = jnp.where(fixed[:, None, None], eye, diag)
-    h = jnp.zeros((n, b, n, b), diag.dtype)
-    h = h.at[jnp.arange(n), :, jnp.arange(n), :].add(diag)
-    h = h.at[i, :, j, :].add(hij * fe)
-    h = h.at[j, :, i, :].add(jnp.swapaxes(hij * fe, -1, -2))
-    h = h.reshape(n * b, n * b)
-    x = jax.scipy.linalg.cho_solve((jnp.linalg.cholesky(h), True),
-                                   jnp.where(fixed[:, None], 0.0, rhs).reshape(-1))
-    return jnp.where(fixed[:, None], 0.0, x.reshape(n, b))
-
-
-_SYM_PRODUCTS = 0.5 * (onp.einsum("aij,bjk->abik", _GENERATORS, _GENERATORS)
-                       + onp.einsum("bij,ajk->abik", _GENERATORS, _GENERATORS))
-"""``(G_a G_b + G_b G_a) / 2``: ``d^2 R Exp(w) / dw_a dw_b = R (G_a G_b + G_b G_a) / 2``."""
-
-
-def _second_order_blocks(rot, trans, d):
-    """The residual-curvature term Gauss-Newton drops, ``(n, 3, 3)`` per node's rotation
-    block: ``0.5 <df/dR_i, R_i (G_a G_b + G_b G_a) / 2>`` (the residuals are linear in
-    ``R`` and ``t``, so this is the whole of it, and it is block diagonal). With it the
-    step is Newton's on ``f`` (quadratic convergence; Gauss-Newton converges only
-    linearly on ``f``'s large residuals: 73 steps from GTSAM's sphere2500 answer)."""
-    gr = jax.grad(sesync_objective)(rot, trans, d)
-    return 0.5 * jnp.einsum("ncd,nce,abed->nab", gr, rot, jnp.asarray(_SYM_PRODUCTS, rot.dtype))
-
-
-@jax.jit
-def _gn_step(rot, trans, lam, rotations_free, d, plan, newton=0.0):
-    """One damped Gauss-Newton step on ``f``, or Newton's (``newton = 1``: with
-    :func:`_second_order_blocks`); ``rotations_free = 0``: the exact minimiser over the
-    translations alone (``f`` is quadratic in them)."""
-    diag, hij, g = _gn_system(rot, trans, d)
-    diag = diag.at[:, 3:, 3:].add(newton * rotations_free * _second_order_blocks(rot, trans, d))
-    n = rot.shape[0]
-    dt = diag.dtype
-    keep = jnp.ones(6, dt).at[3:].set(rotations_free)
-    diag = diag * keep[:, None] * keep[None, :] + jnp.diag(1.0 - keep)
-    hij = hij * keep[:, None] * keep[None, :]
-    g = g * keep
-    diag = diag + lam * jnp.eye(6, dtype=dt) * jnp.maximum(
-        jnp.diagonal(diag, axis1=-2, axis2=-1)[..., None], 1e-12)
-    fixed = jnp.arange(n) == d.anchor
-    if plan is None:
-        dx = _dense_solve(diag, hij, -g, d.i, d.j, fixed)
-    else:
-        dx = sparse_cholesky.solve(plan, sparse_cholesky.factor(plan, diag, hij), -g)
-        dx = jnp.where(fixed[:, None], 0.0, dx)
-    rot2 = rot @ jax.vmap(lambda w: jaxlie.SO3.exp(w).as_matrix())(dx[:, 3:] * keep[3:])
-    trans2 = trans + dx[:, :3]
-    return rot2, trans2, sesync_objective(rot2, trans2, d), jnp.max(jnp.abs(g))
-
-
-def _optimal_translations(rot, trans, d, plan):
-    """The translations minimising ``f`` at fixed rotations."""
-    zero = jnp.zeros((), rot.dtype)
-    return _gn_step(rot, trans, zero, zero, d, plan)[1]
-
-
-def _refine(rot, trans, data, plan, gtol: float, max_steps: int = 100):
-    """Damped Newton on ``f`` until its gradient is below ``gtol`` (or no step decreases
-    ``f``). Newton's damping ``lam_n`` grows by 10 after each failed Newton step (an
-    indefinite Hessian near a saddle: enough damping makes it definite and the step
-    then leaves along the negative curvature), and that iteration takes the
-    Gauss-Newton step of damping ``lam_g`` instead (always a descent direction).
-    Returns the point, the number of accepted steps and whether it is critical."""
-    f = float(sesync_objective(rot, trans, data))
-    lams, steps, critical = [1e-9, 1e-9], 0, False
-    one = jnp.ones((), rot.dtype)
-    for _ in range(max_steps):
-        accepted = None
-        for k, newton in ((0, 1.0), (1, 0.0)):
-            rot2, trans2, f2, g = _gn_step(rot, trans, jnp.full((), lams[k], rot.dtype), one,
-                                           data, plan, jnp.full((), newton, rot.dtype))
-            f2 = float(f2)
-            if float(g) <= gtol:
-                return rot, trans, steps, True
-            if onp.isfinite(f2) and f2 <= f:
-                accepted = k
-                break
-            lams[k] *= 10.0 if k == 0 else 100.0
-        if accepted is not None:
-            stalled = f - f2 <= 1e-15 * max(f, 1e-300)
-            rot, trans, f, steps = rot2, trans2, f2, steps + 1
-            lams[accepted] = max(lams[accepted] / 10.0, 1e-12)
-            if stalled:  # no decrease left in float64: a critical point to rounding
-                critical = float(g) <= 1e3 * gtol
-                break
-        elif lams[1] > 1e6:
-            break
-    return rot, trans, steps, critical
-
-
 # --- the certificate matrix --------------------------------------------------------------
 
 
@@ -356,21 +239,29 @@ def _dense_indices(n: int, anchor: int):
 
 
 @jax.jit
-def _verify_dense(rot, trans, d, lam_blocks, tr, rr):
-    """``S`` densely (the Schur complement of ``M`` on the rotation rows): its smallest
-    eigenvalue, and the smallest off the null space ``R^T``."""
-    diag, hij = _m_blocks(d, lam_blocks, 0.0)
-    n = rot.shape[0]
+def _dense_q(d, tr, rr):
+    """SE-Sync's ``Q`` ``(3n, 3n)`` densely: the Schur complement of ``M`` (with
+    ``Lambda = 0``) on the rotation rows."""
+    n = rr.shape[0] // 3
+    diag, hij = _m_blocks(d, jnp.zeros((n, 3, 3), d.tau.dtype), 0.0)
     m = jnp.zeros((n, 4, n, 4), diag.dtype)
     m = m.at[jnp.arange(n), :, jnp.arange(n), :].add(diag[:n])
     m = m.at[d.i, :, d.j, :].add(hij).at[d.j, :, d.i, :].add(jnp.swapaxes(hij, -1, -2))
     m = m.reshape(4 * n, 4 * n)
     mtt, mtr, mrr = m[tr][:, tr], m[tr][:, rr], m[rr][:, rr]
-    s = mrr - mtr.T @ jnp.linalg.solve(mtt, mtr)
-    s = 0.5 * (s + s.T)
-    evals, evecs = jnp.linalg.eigh(s)
-    q = jnp.linalg.qr(_null_space(rot))[0]
-    off_null = jnp.sum((q.T @ evecs) ** 2, axis=0) < 0.5
+    q = mrr - mtr.T @ jnp.linalg.solve(mtt, mtr)
+    return 0.5 * (q + q.T)
+
+
+@jax.jit
+def _verify_dense(rot, q, lam_blocks):
+    """The smallest eigenvalue of ``S = Q - SymBlockDiag(Lambda)``, and the smallest off
+    the null space ``R^T``."""
+    n = rot.shape[0]
+    blk = jnp.zeros((n, 3, n, 3), q.dtype).at[jnp.arange(n), :, jnp.arange(n), :].set(lam_blocks)
+    evals, evecs = jnp.linalg.eigh(q - blk.reshape(3 * n, 3 * n))
+    q0 = jnp.linalg.qr(_null_space(rot))[0]
+    off_null = jnp.sum((q0.T @ evecs) ** 2, axis=0) < 0.5
     return evals[0], jnp.min(jnp.where(off_null, evals, jnp.inf))
 
 
@@ -416,8 +307,8 @@ def _our_cost(graph: RoomPoseGraph, poses: jax.Array) -> jax.Array:
 
 
 def certify(graph: RoomPoseGraph, solution: RoomPoseGraph | Sim3 | None = None, *,
-            tolerance: float = 1e-6, method: str = "auto",
-            lobpcg_iterations: int = 300) -> Certificate:
+            tolerance: float = 1e-6, method: str = "auto", bound: str = "dual",
+            max_rank: int = 10, lobpcg_iterations: int = 300) -> Certificate:
     """SE-Sync's global-optimality certificate of ``solution`` for ``graph`` (SE(3)).
 
     ``solution``: the graph :func:`~lexisg_jax.optim.optimize` returned, or its poses
@@ -425,11 +316,15 @@ def certify(graph: RoomPoseGraph, solution: RoomPoseGraph | Sim3 | None = None, 
     poses). ``tolerance``: ``eta`` relative to the largest eigenvalue of the blocks of
     ``Lambda`` (module docstring). ``method``: ``"dense"`` (form ``S``, ``eigh``),
     ``"lobpcg"`` (sparse Cholesky of ``M`` and LOBPCG) or ``"auto"`` (dense up to 400
-    live nodes). Host-side (not jittable): it validates the graph, plans the sparse
+    live nodes). ``bound``: how ``lower_bound`` is proven, ``"dual"`` (the certificate
+    matrix's eigenvalue; no extra work) or ``"staircase"`` (SE-Sync's SDP value by the
+    Riemannian staircase up to rank ``max_rank``; dense ``Q``, at most 400 live nodes;
+    seconds on graphs of a hundred poses once compiled). Host-side (not jittable): it
+    validates the graph, plans the sparse
     structure and iterates Gauss-Newton on ``f`` until its gradient is below ``1e-10``
     times the largest weighted degree (``sum kappa + sum tau``) or ``f`` stops decreasing. Raises
-    :class:`~lexisg_jax.LexisgError` for stacked or disconnected graphs and for edges
-    that measure a scale.
+    :class:`~lexisg_jax.LexisgError` for stacked or disconnected graphs, for edges
+    that measure a scale and for an unknown ``bound`` or ``method``.
 
     >>> from lexisg_jax.optim import certify, optimize, OptimizerConfig  # doctest: +SKIP
     >>> solved, _ = optimize(graph, OptimizerConfig(mode="se3", init="chordal"))
@@ -438,6 +333,10 @@ def certify(graph: RoomPoseGraph, solution: RoomPoseGraph | Sim3 | None = None, 
     """
     if method not in ("auto", "dense", "lobpcg"):
         raise field_error("method", None, f"expected 'auto', 'dense' or 'lobpcg', got {method!r}")
+    if bound not in ("dual", "staircase"):
+        raise field_error("bound", None, f"expected 'dual' or 'staircase', got {bound!r}")
+    if not (isinstance(max_rank, int) and max_rank >= 4):
+        raise field_error("max_rank", None, f"expected an integer of at least 4, got {max_rank!r}")
     if solution is None:
         solution = graph
     poses = solution.poses if isinstance(solution, RoomPoseGraph) else solution
@@ -448,6 +347,10 @@ def certify(graph: RoomPoseGraph, solution: RoomPoseGraph | Sim3 | None = None, 
     d = _problem(graph, poses)
     n = d.n
     dense = method == "dense" or (method == "auto" and n <= _DENSE_MAX_NODES)
+    if bound == "staircase" and not dense:
+        raise field_error("bound", None, f"'staircase' forms Q densely: at most "
+                          f"{_DENSE_MAX_NODES} live nodes with method='auto' or 'dense' "
+                          f"(this graph: {n} with method={method!r}); use bound='dual'")
     data = _Edges(i=jnp.asarray(d.i), j=jnp.asarray(d.j), anchor=jnp.asarray(d.anchor),
                   rz=jnp.asarray(d.rz), tz=jnp.asarray(d.tz), tau=jnp.asarray(d.tau),
                   kappa=jnp.asarray(d.kappa))
@@ -462,7 +365,8 @@ def certify(graph: RoomPoseGraph, solution: RoomPoseGraph | Sim3 | None = None, 
     lam_blocks = _lambda_blocks(rot, trans, data)
     eta = tolerance * scale
     if dense:
-        min_eig, gap = _verify_dense(rot, trans, data, lam_blocks, *_dense_indices(n, d.anchor))
+        q = _dense_q(data, *_dense_indices(n, d.anchor))
+        min_eig, gap = _verify_dense(rot, q, lam_blocks)
         certified = bool(min_eig >= -eta)
     else:
         plan4 = sparse_cholesky.plan_sparse(_structure(n + 1, d.i, d.j, n), 4)
@@ -479,10 +383,28 @@ def certify(graph: RoomPoseGraph, solution: RoomPoseGraph | Sim3 | None = None, 
     # Largest rotation angle between the two sets: cos = (tr(R0^T R) - 1) / 2.
     cos = (onp.einsum("nab,nab->n", onp.asarray(rot0), onp.asarray(rot)) - 1.0) / 2.0
     ang = jnp.asarray(onp.max(onp.arccos(onp.clip(cos, -1.0, 1.0))))
+    f = float(sesync_objective(rot, trans, data))
+    # the dual bound of Lambda(R*): tr(Lambda) = f, tr(Z) = 3n; and f >= 0 (Q >= 0)
+    lower = max(f + 3 * n * min(0.0, float(min_eig)), 0.0)
+    sdp = SimpleNamespace(value=onp.nan, rank=0, certified=False)
+    if bound == "staircase":
+        sdp = relaxation.staircase(q, rot, eta, 1e-10 * (scale + tscale) * onp.sqrt(n),
+                                   max_rank=max_rank)
+        lower = max(lower, sdp.bound)
+    f_sol = float(f_sol)
     return Certificate(
         certified=jnp.asarray(certified), min_eigenvalue=jnp.asarray(min_eig),
         eigengap=jnp.asarray(gap), eta=jnp.asarray(eta),
-        objective=sesync_objective(rot, trans, data), objective_at_solution=f_sol,
+        objective=jnp.asarray(f), objective_at_solution=jnp.asarray(f_sol),
         cost=_our_cost(graph, poses), rotation_change=ang, refinement_steps=jnp.asarray(steps),
-        critical=jnp.asarray(critical),
+        critical=jnp.asarray(critical), lower_bound=jnp.asarray(lower),
+        gap=jnp.asarray(_relative_gap(f_sol, lower)), sdp_value=jnp.asarray(sdp.value),
+        sdp_rank=jnp.asarray(sdp.rank), sdp_certified=jnp.asarray(sdp.certified),
     )
+
+
+def _relative_gap(f: float, lower: float) -> float:
+    """``(f - lower) / |lower|`` (0 where both are 0)."""
+    if lower == 0.0:
+        return 0.0 if f == 0.0 else onp.inf
+    return (f - lower) / abs(lower)
