@@ -227,6 +227,8 @@ def chordal_gap(rows) -> float:
     """Ours from chordal's proven relative gap to ``f*``: ``(f - f_SDP) / f_SDP``, ``f``
     the table's (its critical point of ``f``), ``f_SDP`` the staircase's bound."""
     lb = rows[0]["lower_bound"]
+    if lb <= 0.0:  # the dual bound proves nothing here (large graphs, no staircase)
+        return float("inf")
     return (rows[3]["objective"] - lb) / abs(lb)
 
 
