@@ -54,6 +54,10 @@ from models.image.frontend import make_image_frontend  # noqa: E402
 from models.simulated import SimulatedNoise, make_simulated_frontend  # noqa: E402
 
 IMAGE_BATCH = 24
+IMAGE_MAPPER = {"max_room_frames": 48, "pair_frames": 3, "weak_edge_prior": True}
+"""Mapper settings of the image column beside the batch size (``--max-room-frames``,
+``--pair-frames``): a length cut at 48 frames keeps batch frames at most 2 apart; consecutive
+rooms without a valid pair are linked by a motion prior instead of the identity."""
 
 
 def _sim3_rmse(est: onp.ndarray, gt: onp.ndarray) -> float:
@@ -138,7 +142,7 @@ def run_front_end(scene: Any, name: str, base: MapperConfig) -> Dict[str, Any]:
     if name == "image":
         fe = make_image_frontend(intrinsics=(t_cam.fx, t_cam.fy, t_cam.cx, t_cam.cy))
         rec, cues = RoomLog(fe.reconstructor, scene), CueLog(fe.cue_encoder)
-        cfg = dataclasses.replace(base, max_batch=IMAGE_BATCH)
+        cfg = dataclasses.replace(base, max_batch=IMAGE_BATCH, **IMAGE_MAPPER)
     else:
         fe = make_simulated_frontend(scene.seq, dataclasses.replace(SimulatedNoise(seed=scene.seed), failure_prob=0.0))
         rec, cues, cfg = fe.reconstructor, fe.cue_encoder, base
@@ -251,7 +255,10 @@ def _report(argv: Optional[List[str]], args: argparse.Namespace, per: Dict[int, 
     lines = [f"Command: `python benchmarks/image_pipeline.py {' '.join(argv if argv is not None else sys.argv[1:])}`",
              f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores (shared), load average at the end "
              f"{' '.join(load)}; {len(per)} of {args.scenes} SIMULATED worlds of {args.rooms} rooms done, "
-             f"{args.width}x{args.height}, {args.fps:g} fps.", ""]
+             f"{args.width}x{args.height}, {args.fps:g} fps. Image column: batch {IMAGE_BATCH}, "
+             f"length cut {IMAGE_MAPPER['max_room_frames'] or 'off'}, pair frames {IMAGE_MAPPER['pair_frames']}, "
+             f"weak-edge motion prior {'on' if IMAGE_MAPPER['weak_edge_prior'] else 'off'}; room metrics "
+             "over spaces (rooms a length cut split counted as one).", ""]
     return "\n".join(lines + front_end_table(per, names))
 
 
@@ -321,7 +328,12 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--scene-cache", default=None, help="keep rendered worlds here (pickles) for reruns")
     p.add_argument("--profile-batches", type=int, default=0,
                    help="only profile the reconstructor on this many 24-frame windows of the first world")
+    p.add_argument("--max-room-frames", type=int, default=IMAGE_MAPPER["max_room_frames"],
+                   help="image column: length cut (MapperConfig.max_room_frames; 0: off)")
+    p.add_argument("--pair-frames", type=int, default=IMAGE_MAPPER["pair_frames"],
+                   help="image column: boundary frames per room for transition pairs")
     args = p.parse_args(argv)
+    IMAGE_MAPPER.update(max_room_frames=args.max_room_frames, pair_frames=args.pair_frames)
     if args.quick:
         args.scenes, args.rooms = 2, 3
     args.revisits, args.texture_size, args.gt_points, args.openlex3d_density = 1, 256, 60_000, 20.0

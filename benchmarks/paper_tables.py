@@ -330,9 +330,11 @@ def chamfer_rooms(scene: Scene, run: RunResult, icp: bool) -> Dict[int, Optional
 def room_metrics(scene: Scene, run: RunResult) -> Dict[str, float]:
     align = _alignment(run)
     est = {}
-    for r in run.result.live_rooms():
-        if r.points.shape[0]:
-            est[r.id] = onp.asarray(align.apply(run.result.room_points_world(r)), onp.float64)
+    rooms = {r.id: r for r in run.result.live_rooms()}
+    for group in run.result.room_groups():  # rooms a length cut split are one space
+        pts = [run.result.room_points_world(rooms[k]) for k in group if rooms[k].points.shape[0]]
+        if pts:
+            est[group[0]] = onp.asarray(align.apply(onp.concatenate(pts)), onp.float64)
     hy = hydra_room_metrics(scene.gt_points, scene.boxes, est, voxel_size=0.1)
     height = float(scene.world.plan.height)
     labels = scene.boxes.assign(scene.gt_points)

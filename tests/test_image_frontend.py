@@ -295,3 +295,25 @@ def test_a_frame_that_does_not_register_is_marked_not_invented():
     assert float(np.abs(np.asarray(recon.depth)[0]).max()) == 0.0
     assert float(np.asarray(recon.confidence)[0].max()) == 0.0
     assert (np.asarray(recon.point_frame) >= 1).all()
+
+
+def test_dense_points_back_project_densified_pixels_into_the_room_frame():
+    from models.image.reconstructor import _dense_points
+
+    K = np.array([[50.0, 0, 15.5], [0, 50.0, 11.5], [0, 0, 1]])
+    depth = np.full((3, 24, 32), 2.0)
+    depth[0, :4] = 0.0  # unknown there
+    sparse = np.zeros_like(depth)
+    sparse[0, 10, 10] = 2.0  # a triangulated pixel: already a point of the room
+    T = np.stack([np.eye(4)] * 3)
+    T[1, :3, :3] = _rot_y(90.0)
+    T[1, :3, 3] = [1.0, 0.0, 0.0]
+    T[2] = np.nan  # did not register
+    images = np.full((3, 24, 32, 3), 255, np.uint8)
+    pts, cols, frame, conf = _dense_points(images, T, K, depth, np.full_like(depth, 0.5), sparse)
+    assert len(pts) == (20 * 32 - 1) + 24 * 32  # frame 0 minus unknown and triangulated pixels, frame 1 whole
+    assert set(frame.tolist()) == {0, 1}
+    np.testing.assert_allclose(pts[frame == 0, 2], 2.0)  # on the plane z = 2 in front of camera 0
+    np.testing.assert_allclose(pts[frame == 1, 0], 1.0 + 2.0, atol=1e-9)  # camera 1 looks along +x
+    np.testing.assert_allclose(cols, 1.0)
+    np.testing.assert_allclose(conf, 0.5)

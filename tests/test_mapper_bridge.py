@@ -182,3 +182,50 @@ def test_a_failed_room_with_pairs_across_it_leaves_only_the_unit_ratio_unobserve
     onp.testing.assert_allclose(onp.asarray(solved.poses.wxyz_xyz_logs)[live][:, 4:],
                                 onp.asarray(Sim3(result.graph.poses.wxyz_xyz_logs).wxyz_xyz_logs)[live][:, 4:],
                                 atol=1e-4)
+
+
+class _NoPairs:
+    """A pair model whose every pair fails (too little overlap)."""
+
+    def relative_pose(self, images_p, images_q):
+        m = images_p.shape[0]
+        return PairEstimate(T_pq=Sim3(jnp.full((m, 8), jnp.nan)), confidence=jnp.zeros(m), valid=jnp.zeros(m, bool))
+
+
+def test_consecutive_rooms_without_a_valid_pair_get_a_motion_prior_in_the_unit_ratio():
+    import contextlib
+
+    from lexisg_jax.mapper.config import MapperConfig
+    from lexisg_jax.mapper.edge_estimation import EdgeEstimator
+    from lexisg_jax.mapper.store import RoomFrames
+    from lexisg_jax.rooms.transition_edges import EdgeFusionParams
+
+    imgs = onp.zeros((10, 4, 4, 3), onp.uint8)
+    poses_a = _line_poses(10, 0.1, 0.05)
+    turn = Sim3(jnp.asarray([onp.cos(0.6), 0.0, 0.0, onp.sin(0.6), 0.3, 0.0, 0.0, 0.0]))
+    poses_b = onp.asarray((turn @ Sim3(jnp.asarray(_line_poses(10, 0.05)))).wxyz_xyz_logs)
+    depth = onp.full((4, 4), 2.0)
+    a = RoomFrames(0, onp.arange(10), (0, 9), local_poses=poses_a, images=imgs, boundary_depth={12: depth})
+    b = RoomFrames(1, onp.arange(12, 22), (12, 21), local_poses=poses_b, images=imgs,
+                   boundary_depth={12: depth / 2})  # room b's units are half of a's
+    off = EdgeEstimator(_NoPairs(), MapperConfig(), EdgeFusionParams(), contextlib.nullcontext)
+    measured, _, pairs = off.estimate(a, b, False, [0.0, 0.1, -0.1])  # the default: the weak identity edge
+    onp.testing.assert_allclose(measured, [1, 0, 0, 0, 0, 0, 0, onp.log(2.0)], atol=1e-12)
+    est = EdgeEstimator(_NoPairs(), MapperConfig(weak_edge_prior=True), EdgeFusionParams(), contextlib.nullcontext)
+    measured, info, pairs = est.estimate(a, b, False, [0.0, 0.1, -0.1])
+    assert pairs.note.startswith("weak edge (no valid pair)") and not pairs.note.startswith(PRIOR_NOTE)
+    z = Sim3(jnp.asarray(measured))
+    # b's first camera, carried by Z_ab into room a, sits on a's last camera (units of a).
+    cam = onp.asarray((z @ Sim3(jnp.asarray(poses_b[0]))).as_matrix())
+    last = onp.asarray(Sim3(jnp.asarray(poses_a[-1])).as_matrix())
+    onp.testing.assert_allclose(cam[:3, 3], last[:3, 3], atol=1e-6)
+    onp.testing.assert_allclose(cam[:3, :3] / 2.0, last[:3, :3], atol=1e-6)  # ratio 2 of room units
+    assert measured[7] == pytest.approx(onp.log(2.0))
+    sigma = 1.0 / onp.diag(info)
+    assert sigma[0] == pytest.approx(0.1 * 3)  # a's motion per frame times the 3-frame gap
+    assert sigma[6] == pytest.approx(0.5 * unit_ratio_sigma([0.0, 0.1, -0.1]))
+    # Without the shared frame the ratio is open: scale 1, the bridge's scale sigma.
+    b.boundary_depth = {}
+    measured, info, _ = est.estimate(a, b, False, [0.0, 0.1, -0.1])
+    assert measured[7] == pytest.approx(0.0)
+    assert 1.0 / info[6, 6] == pytest.approx(unit_ratio_sigma([0.0, 0.1, -0.1]))

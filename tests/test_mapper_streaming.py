@@ -104,6 +104,31 @@ def test_sliding_window_windows_have_the_configured_size_and_overlap():
         assert list(a.frame_ids[-3:]) == list(b.frame_ids[:3])
 
 
+def test_length_cuts_close_long_rooms_into_consecutive_batches_and_keep_the_cue_cuts():
+    world = FakeWorld(visits=(0, 1), frames_per_room=40)
+    cfg = MapperConfig(min_room_length=10, persistence=3, max_room_frames=16, max_batch=16, loop_closure=False)
+    result = run_fake(world, config=cfg, segmenter=False)
+    rooms = result.live_rooms()
+    assert len(rooms) >= 5  # 80 frames in batches of at most 16 (3 carried between them)
+    for a, b in zip(rooms, rooms[1:]):
+        assert a.frame_ids.size <= 16
+        assert onp.all(onp.diff(a.frame_ids) == 1)  # consecutive frames, nothing subsampled
+        assert list(a.frame_ids[-3:]) == list(b.frame_ids[:3])
+    # The cue's own cut between the two visits is still where the cue puts it: no room
+    # holds frames of both rooms beyond the doorway's few frames.
+    mixed = [r for r in rooms if min(onp.bincount(world.room_ids[r.frame_ids], minlength=2)) > 8]
+    assert not mixed
+    ids, _, poses = result.keyframes()
+    gt0 = Sim3(onp.asarray(world.poses[ids[0]]))
+    expect = onp.asarray((gt0.inverse() @ Sim3(onp.asarray(world.poses[ids]))).wxyz_xyz_logs)
+    onp.testing.assert_allclose(poses[:, 4:7], expect[:, 4:7], atol=1e-9)
+    # The rooms a length cut split are one space again: one group per visited room.
+    groups = result.room_groups()
+    assert sorted(sum(groups, [])) == sorted(r.id for r in rooms)
+    assert [sorted({_gt_room_of(result.rooms[k], world) for k in g}) for g in groups] == [[0], [1]]
+    assert [r.length_cut for r in rooms].count(False) == 2  # the cue cut and the open last room
+
+
 def test_bad_inputs_raise_lexisg_errors_naming_the_field():
     world = FakeWorld(visits=(0,), frames_per_room=5)
     mapper = StreamingMapper(FakeReconstructor(world), FakeEncoder(world))

@@ -32,6 +32,7 @@ from ..sim3 import Sim3
 
 if TYPE_CHECKING:
     from .state import EdgeRecord
+    from .store import RoomFrames
 
 __all__ = [
     "PRIOR_NOTE",
@@ -40,6 +41,7 @@ __all__ = [
     "motion_rates",
     "release_scale",
     "unit_ratio_sigma",
+    "weak_motion_prior",
 ]
 
 PRIOR_NOTE = "motion prior over a failed room"
@@ -103,6 +105,23 @@ def motion_prior(ids_a: onp.ndarray, poses_a: onp.ndarray, ids_b: onp.ndarray, p
     desc = (f"{PRIOR_NOTE}: {gap} frames ({how}); sigma translation {sigma_t:.3g}, rotation "
             f"{onp.degrees(sigma_r):.3g} deg, log-scale {scale_sigma:.3g}")
     return measured, sqrt_info, desc
+
+
+def weak_motion_prior(a: "RoomFrames", b: "RoomFrames", ratio: Optional[float], scale_sigma: float,
+                      fallback_sigma: float) -> Tuple[onp.ndarray, onp.ndarray, str]:
+    """:func:`motion_prior` between two *consecutive* rooms whose pairs all failed: ``b``'s
+    first keyframe where ``a``'s last one was, the cameras scaled by ``ratio`` (units of
+    ``a`` per unit of ``b``, from the shared frames' depth) when it is known, with its
+    log-scale sigma then ``0.5 * scale_sigma``."""
+    measured, sqrt_info, desc = motion_prior(a.frame_ids, a.local_poses, b.frame_ids, b.local_poses,
+                                             scale_sigma if ratio is None else 0.5 * scale_sigma,
+                                             fallback_sigma)
+    if ratio is not None and onp.isfinite(ratio) and ratio > 0:
+        last, first = int(onp.argmax(a.frame_ids)), int(onp.argmin(b.frame_ids))
+        pa, pb = (Sim3(jnp.asarray(onp.asarray(p, onp.float64))) for p in (a.local_poses[last], b.local_poses[first]))
+        unit = Sim3(jnp.asarray([1.0, 0, 0, 0, 0, 0, 0, float(onp.log(ratio))]))
+        measured = onp.asarray((pa @ unit @ pb.inverse()).wxyz_xyz_logs, onp.float64)
+    return measured, sqrt_info, desc.replace(PRIOR_NOTE, "motion prior between consecutive rooms")
 
 
 def release_scale(sqrt_info: onp.ndarray, sigma: float) -> onp.ndarray:

@@ -36,7 +36,11 @@ class MapperConfig:
         carried into the next room, ``buffer_factor``: the open room keeps at most
         ``buffer_factor * max_batch`` images in memory (older middle frames are
         thinned by half when that is exceeded, so memory stays bounded on any
-        stream).
+        stream). ``max_room_frames`` (0: off, the paper's rule): in rooms mode a
+        segment that reaches this many frames is closed there (a *length cut*; the
+        hysteresis' room length restarts), so its batch holds consecutive frames
+        instead of a subsample; for front ends whose reconstruction needs small
+        baselines between batch frames (classical SfM).
     Transition edges (III.D)
         ``pair_frames``: the last ``pair_frames`` batch frames of room ``i`` are
         paired with the first ``pair_frames`` of room ``j``.
@@ -64,6 +68,10 @@ class MapperConfig:
         prior's translation and rotation sigma when no room shows any motion, and the
         standard deviation (metres, radians, log-scale alike) of the weak identity edge
         that keeps the graph connected when two adjacent rooms have no valid pair.
+        ``weak_edge_prior`` (off: that identity edge): two consecutive rooms without a
+        valid pair are linked by a motion prior instead (the next room's first camera
+        where the last one of the previous room was, in the unit ratio of their shared
+        frames when known; :func:`lexisg_jax.mapper.bridge.weak_motion_prior`).
     Graph
         ``node_capacity`` room slots (edges: twice that) allocated up front, so the
         optimiser compiles once for maps up to that size (it grows by doubling).
@@ -86,6 +94,7 @@ class MapperConfig:
     overlap: int = DEFAULT_OVERLAP
     window_size: int = 30
     buffer_factor: int = 4
+    max_room_frames: int = 0
     transition_prompts: Tuple[str, ...] = DEFAULT_TRANSITION_PROMPTS
     interior_prompts: Tuple[str, ...] = DEFAULT_INTERIOR_PROMPTS
     temperature: float = DEFAULT_TEMPERATURE
@@ -109,6 +118,7 @@ class MapperConfig:
     optimize_every_room: bool = True
     min_registered_frames: int = 3
     gap_sigma: float = 10.0
+    weak_edge_prior: bool = False
     room_voxel: float = 0.05
     max_room_points: int = 200_000
     node_capacity: int = 64
@@ -131,6 +141,9 @@ class MapperConfig:
                 None,
                 f"{self.window_size} must be above overlap ({self.overlap}) and at most max_batch ({self.max_batch})",
             )
+        if int(self.max_room_frames) != 0 and int(self.max_room_frames) <= 2 * max(int(self.overlap), 1):
+            raise field_error("max_room_frames", None,
+                              f"{self.max_room_frames} must be 0 (off) or above twice the overlap ({self.overlap})")
         if int(self.buffer_factor) < 2:
             raise field_error("buffer_factor", None, f"{self.buffer_factor} must be >= 2")
         if int(self.pair_frames) < 1:

@@ -23,7 +23,7 @@ from ..protocols import PairEstimate, Reconstructor
 from ..rooms.edges import IDENTITY_PARAMS as _IDENTITY
 from ..rooms.edges import fuse_stored_pairs, scale_ratio
 from ..rooms.transition_edges import EdgeFusionParams
-from .bridge import motion_prior, release_scale, unit_ratio_sigma
+from .bridge import motion_prior, release_scale, unit_ratio_sigma, weak_motion_prior
 from .config import MapperConfig
 from .store import EdgePairs, RoomFrames, host
 
@@ -100,11 +100,18 @@ class EdgeEstimator:
                                                 unit_ratio_sigma(unit_ratios), cfg.gap_sigma)
             return measured, info, stored(0, desc + (f" ({note})" if note else ""))
         if fused is None:
-            measured = _IDENTITY.copy()
-            if ratio is not None:
-                measured[7] = onp.log(ratio)
             note = note or ("bridge over a failed room: no valid pair" if bridge else "no valid pair")
-            return measured, onp.eye(7) / cfg.gap_sigma, stored(0, f"weak edge ({note})")
+            if bridge or not cfg.weak_edge_prior or not (a.frame_ids.size and b.frame_ids.size):
+                measured = _IDENTITY.copy()
+                if ratio is not None:
+                    measured[7] = onp.log(ratio)
+                return measured, onp.eye(7) / cfg.gap_sigma, stored(0, f"weak edge ({note})")
+            # Consecutive rooms: b's first camera where a's last one was (the frames are
+            # adjacent in the stream), in the rooms' unit ratio where the shared frames
+            # measure it, rather than the identity between two unrelated room frames.
+            measured, sqrt_info, desc = weak_motion_prior(a, b, ratio, unit_ratio_sigma(unit_ratios),
+                                                          cfg.gap_sigma)
+            return measured, sqrt_info, stored(0, f"weak edge ({note}); {desc}")
         sqrt_info = host(fused.sqrt_info, onp.float64)
         if bridge and ratio is None:  # no shared frame: the rooms' unit ratio is not observed
             sqrt_info = release_scale(sqrt_info, unit_ratio_sigma(unit_ratios))

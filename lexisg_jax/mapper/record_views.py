@@ -84,7 +84,8 @@ def room_records(sg: SceneGraph, labels: LabelTable, store: Sequence[RoomFrames]
             id=f.id, frame_ids=f.frame_ids, segment=segment, status=status, reason=f.reason, node=node,
             local_poses=f.local_poses, points=points, colors=f.colors, objects=objects, features=f.features,
             images=f.images, boundary_depth=f.boundary_depth, unregistered=f.unregistered,
-            merged_from=f.merged_from, merged_into=f.merged_into, areas=f.areas, closed=f.closed))
+            merged_from=f.merged_from, merged_into=f.merged_into, areas=f.areas, closed=f.closed,
+            length_cut=f.length_cut))
     return out
 
 

@@ -70,6 +70,9 @@ class RoomRecord:
     """``(P,)`` area of each point when the open-plan split divided the room, else None."""
     closed: bool = True
     """Ended by a trigger (False for the room still open at the end of the stream)."""
+    length_cut: bool = False
+    """Closed by a length cut (``MapperConfig.max_room_frames``), not by a cue: the next
+    room continues the same space (:meth:`~lexisg_jax.mapper.state.MapResult.room_groups`)."""
 
     @property
     def live(self) -> bool:

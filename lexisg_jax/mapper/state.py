@@ -85,7 +85,8 @@ class MapResult:
                 id=r.id, frame_ids=r.frame_ids, segment=tuple(r.segment), node=r.node, local_poses=r.local_poses,
                 colors=r.colors, areas=r.areas, features=r.features, images=r.images,
                 boundary_depth=dict(r.boundary_depth), object_slots=slots, object_extents=r.objects.extents,
-                object_num_frames=r.objects.num_frames, object_track_ids=r.objects.track_ids, closed=r.closed))
+                object_num_frames=r.objects.num_frames, object_track_ids=r.objects.track_ids, closed=r.closed,
+                length_cut=r.length_cut))
         return cls(config=config, scene_graph=state.scene, labels=labels, frames=frames, pairs=[],
                    log=log or {}, timing=timing or Timing(), optimizer_log=[])
 
@@ -175,6 +176,33 @@ class MapResult:
     def room_pose(self, room: RoomRecord) -> onp.ndarray:
         """``(8,)`` world-from-room Sim3 parameters of a live room."""
         return onp.asarray(self.scene_graph.rooms.poses.wxyz_xyz_logs)[room.node]
+
+    def room_groups(self) -> List[List[int]]:
+        """Live room ids grouped by space: a room closed by a length cut
+        (``MapperConfig.max_room_frames``) and the live rooms after it up to the next cue
+        cut are one space; without length cuts every live room is its own group. A room
+        that a loop-closure merge replaced passes its cut on to the merged room."""
+        final = {r.id: self._final_room(r) for r in self.rooms}
+        groups: List[List[int]] = []
+        where: dict = {}
+        prev_cut, prev_group = False, None
+        for r in sorted(self.rooms, key=lambda q: q.segment[0]):
+            if r.merged_from:
+                continue  # reached through its constituents
+            target = final[r.id]
+            if target >= 0:
+                if target in where:
+                    g = where[target]
+                elif prev_cut and prev_group is not None:
+                    g = prev_group
+                    groups[g].append(target)
+                else:
+                    g = len(groups)
+                    groups.append([target])
+                where[target] = g
+                prev_group = g
+            prev_cut = r.length_cut
+        return groups
 
     def live_edges(self) -> List[EdgeRecord]:
         return [e for e in self.edges if e.live]

@@ -97,6 +97,9 @@ class RoomFrames:
     """Why the room failed (or what was skipped)."""
     closed: bool = True
     """Ended by a trigger (False for the room still open at the end of the stream)."""
+    length_cut: bool = False
+    """Closed by a length cut (``MapperConfig.max_room_frames``), not by a cue: the next
+    room continues the same space (:meth:`~lexisg_jax.mapper.state.MapResult.room_groups`)."""
 
     def drop_bulk(self) -> None:
         """Forget what only a live room needs (a merge superseded it)."""

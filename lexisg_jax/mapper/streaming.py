@@ -85,7 +85,7 @@ from .solve import optimise_map
 from .state import MapResult
 from .store import EdgePairs, RoomFrames, Segment, as_uint8, host
 from .transitions import (
-    CueParams, MapState, edge_added, failed_room_attached, features_stored, frame_cue, initial_map_state,
+    CueParams, MapState, edge_added, failed_room_attached, features_stored, frame_cue, initial_map_state, length_cut,
     labels_compacted,
     live_graph, room_added, room_failed, room_objects_set, segment_closed,
 )
@@ -268,13 +268,17 @@ class StreamingMapper:
         seg.append(fid, img, feat)
         if cfg.mode == "sliding_window":
             trig = len(seg) >= cfg.window_size
+        cut = False
+        if cfg.mode == "rooms" and not trig and cfg.max_room_frames and len(seg) >= cfg.max_room_frames:
+            trig = cut = True  # a length cut: the next segment's room length starts from zero
+            self.state = length_cut(self.state)
         self.log.append(frame_id=fid, timestamp=ts, score=score, confidence=conf, trigger=trig,
                         segment=self.state.segments)
         if not trig and len(seg) > cfg.buffer_factor * cfg.max_batch:
             seg.thin(keep_tail=max(cfg.overlap, cfg.pair_frames) + 1)
         self.timing.frames += 1
         if trig:
-            self._close_segment(closed=True)
+            self._close_segment(closed=True, length_cut=cut)
         return trig
 
     def add_frames(self, images: Any, frame_ids: Optional[Sequence[int]] = None,
@@ -323,7 +327,7 @@ class StreamingMapper:
         )
 
     # --- room finalisation ------------------------------------------------------------
-    def _close_segment(self, closed: bool) -> None:
+    def _close_segment(self, closed: bool, length_cut: bool = False) -> None:
         cfg = self.config
         seg = self._segment
         n = len(seg)
@@ -339,7 +343,8 @@ class StreamingMapper:
             feats = onp.stack([seg.features[k] for k in pos])
         room = RoomFrames(id=len(self.store), frame_ids=onp.asarray([seg.ids[k] for k in pos], onp.int64),
                           segment=(int(seg.ids[0]), int(seg.ids[-1])), features=feats,
-                          images=onp.stack([seg.images[k] for k in pos]), closed=closed)
+                          images=onp.stack([seg.images[k] for k in pos]), closed=closed,
+                          length_cut=length_cut)
         self._segment = seg.carry(out)  # the next segment inherits the last `out` frames
         self.state = segment_closed(self.state)
         self._finalise_room(room)

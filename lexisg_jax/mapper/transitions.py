@@ -68,7 +68,7 @@ from .records import compose_params
 
 __all__ = [
     "CueParams", "MapState", "edge_added", "features_stored", "frame_cue", "initial_map_state", "live_graph",
-    "failed_room_attached", "labels_compacted", "poses_optimised", "room_added", "room_failed", "room_objects_set", "rooms_merged",
+    "failed_room_attached", "labels_compacted", "length_cut", "poses_optimised", "room_added", "room_failed", "room_objects_set", "rooms_merged",
     "segment_closed",
 ]
 
@@ -149,6 +149,14 @@ def frame_cue(state: MapState, features: Any, cue: CueParams) -> Tuple[MapState,
         state.hysteresis, state.exit_confidence, state.exit_armed, jnp.asarray(features).reshape(1, -1), cue)
     new = jdc.replace(state, hysteresis=h, exit_confidence=e_conf, exit_armed=e_armed)
     return new, bool(trig), float(score), float(conf)
+
+
+def length_cut(state: MapState) -> MapState:
+    """A segment closed for its length (``MapperConfig.max_room_frames``), not by a cue:
+    the entry hysteresis' room length restarts (so ``min_room_length`` holds for the next
+    segment); its confidence and arming, and the exit detector, carry on."""
+    h = state.hysteresis
+    return jdc.replace(state, hysteresis=jdc.replace(h, room_length=jnp.zeros_like(h.room_length)))
 
 
 def segment_closed(state: MapState) -> MapState:

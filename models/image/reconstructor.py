@@ -97,6 +97,11 @@ class ImageFrontendConfig:
     rest evenly spaced. The others keep their triangulated depth only (confidence 0
     elsewhere). The plane sweep is the front-end's costliest step on a CPU."""
     densify_ends: int = 1
+    dense_points: bool = True
+    """Add the densified pixels of the densified frames (at the plane sweep's
+    resolution, confidence at least ``sweep.min_confidence``) to the room cloud, beside
+    the triangulated points: a room cloud of triangulated points alone holds a few
+    hundred points, far too few to cover the room's surfaces."""
     on_failure: str = "nan"
     """``"nan"``: return a non-finite result (protocol); ``"raise"``: raise the reason."""
     sfm: SfmOptions = SfmOptions()
@@ -274,6 +279,7 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
         sparse_small = _sparse_depth(room, T, (oh, ow), step) if step > 1 else sparse
         d_s, c_s = densify_depth(small, T, _scaled_K(res.K, step), sparse_small, config.sweep,
                                  _densify_targets(f, config.densify_max_frames, config.densify_ends))
+        d_s_small, c_s_small = d_s, c_s
         if step > 1:
             d_s = np.stack([_resize(d, w, h, nearest=True) for d in d_s])
             c_s = np.stack([_resize(c, w, h, nearest=True) for c in c_s])
@@ -285,13 +291,41 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
     np.minimum.at(pframe, res.obs_point, res.obs_frame)
     pframe = np.where(pframe >= f, 0, pframe)
     pconf = 1.0 / (1.0 + res.point_error)
+    colors = res.colors
+    if config.densify and config.dense_points:
+        dp, dc, dfr, dconf = _dense_points(small, T, _scaled_K(res.K, step), d_s_small, c_s_small, sparse_small)
+        pts, colors = np.concatenate([pts, dp]), np.concatenate([colors.reshape(-1, 3), dc])
+        pframe, pconf = np.concatenate([pframe, dfr]), np.concatenate([pconf, dconf])
     notes = []
     if nreg < f:
         missing = np.flatnonzero(~res.registered).tolist()
         notes.append(f"{f - nreg} of {f} frames did not register (batch indices {missing})")
         warnings.warn(notes[-1], ImageFrontendWarning, stacklevel=2)
-    recon = _result(ids, T, depth, res.K, conf, pts, res.colors, pframe, pconf, dtype)
+    recon = _result(ids, T, depth, res.K, conf, pts, colors, pframe, pconf, dtype)
     return recon, RoomReport("ok", "", res.registered, res.support, tuple(notes), res.K, counts, seconds)
+
+
+def _dense_points(images: np.ndarray, T_wc: np.ndarray, K: np.ndarray, depth: np.ndarray, conf: np.ndarray,
+                  sparse: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Room-frame points, colours in ``[0, 1]``, owning frame and confidence of the
+    densified pixels (depth > 0 and no triangulated depth) of ``(F, H, W)`` depth maps
+    at the resolution of ``images`` and ``K``; registered frames only."""
+    h, w = depth.shape[1:]
+    v, u = np.mgrid[0:h, 0:w]
+    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones((h, w))], -1)
+    out = ([], [], [], [])
+    for k in range(depth.shape[0]):
+        ok = (depth[k] > 0) & (sparse[k] <= 0) & np.isfinite(depth[k])
+        if not ok.any() or not np.isfinite(T_wc[k]).all():
+            continue
+        pc = rays[ok] * depth[k][ok][:, None]
+        out[0].append(pc @ T_wc[k, :3, :3].T + T_wc[k, :3, 3])
+        out[1].append(images[k][ok].reshape(-1, 3) / 255.0)
+        out[2].append(np.full(int(ok.sum()), k, np.int64))
+        out[3].append(conf[k][ok])
+    if not out[0]:
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0)
+    return tuple(np.concatenate(x) for x in out)  # type: ignore[return-value]
 
 
 def _densify_targets(f: int, max_frames: Optional[int], ends: int) -> Optional[np.ndarray]:
