@@ -54,10 +54,11 @@ from models.image.frontend import make_image_frontend  # noqa: E402
 from models.simulated import SimulatedNoise, make_simulated_frontend  # noqa: E402
 
 IMAGE_BATCH = 24
-IMAGE_MAPPER = {"max_room_frames": 48, "pair_frames": 3, "weak_edge_prior": True}
+IMAGE_MAPPER = {"max_room_frames": 0, "pair_frames": 3, "weak_edge_prior": True}
 """Mapper settings of the image column beside the batch size (``--max-room-frames``,
-``--pair-frames``): a length cut at 48 frames keeps batch frames at most 2 apart; consecutive
-rooms without a valid pair are linked by a motion prior instead of the identity."""
+``--pair-frames``): no length cut by default (on the development world, cuts at 24 and 48
+frames registered more frames but gave no better map ATE and cost 3-4x the time);
+consecutive rooms without a valid pair are linked by a motion prior instead of the identity."""
 
 
 def _sim3_rmse(est: onp.ndarray, gt: onp.ndarray) -> float:
