@@ -10,13 +10,16 @@ apartments rendered by ray casting, i.e. SIMULATED worlds), both front ends map 
 same rendered frames with the same mapper (rooms mode, loop closure on, objects off):
 
 * ``image``: :mod:`models.image` from the pixels alone (COLMAP per room batch of at
-  most 24 frames, plane-sweep depth, pixel-novelty room cues); intrinsics given (the
-  renderer's camera), as a calibrated camera would be;
+  most 24 frames, plane-sweep depth whose pixels join the room clouds, pixel-novelty room
+  cues); intrinsics given (the renderer's camera), as a calibrated camera would be;
+  consecutive rooms without a valid pair linked by a motion prior
+  (``MapperConfig.weak_edge_prior``), optionally a length cut (``--max-room-frames``);
 * ``simulated``: :mod:`models.simulated` (ground truth with model-like noise), batch 60.
 
 Metrics (``benchmarks/paper_tables.py``'s functions): keyframe ATE RMSE after a Sim(3)
 alignment (evo's method); chamfer distance per GT room (mean over rooms); room
-precision / recall, Hydra's and HOV-SG's variants; for the image front end also the
+precision / recall, Hydra's and HOV-SG's variants, over spaces (rooms that a length cut
+split are one space: ``MapResult.room_groups``); for the image front end also the
 share of batch frames that registered and the per-room reconstruction ATE after a
 Sim(3) alignment of that room's poses alone, as a share of the room's diagonal (room of
 most of the batch's frames; median over rooms). Frames/s: stream frames over the wall

@@ -104,6 +104,7 @@ def test_sliding_window_windows_have_the_configured_size_and_overlap():
         assert list(a.frame_ids[-3:]) == list(b.frame_ids[:3])
 
 
+@pytest.mark.slow  # the mapper over 80 frames in six rooms: about 10 s on 2 cores
 def test_length_cuts_close_long_rooms_into_consecutive_batches_and_keep_the_cue_cuts():
     world = FakeWorld(visits=(0, 1), frames_per_room=40)
     cfg = MapperConfig(min_room_length=10, persistence=3, max_room_frames=16, max_batch=16, loop_closure=False)
