@@ -317,3 +317,18 @@ def test_dense_points_back_project_densified_pixels_into_the_room_frame():
     np.testing.assert_allclose(pts[frame == 1, 0], 1.0 + 2.0, atol=1e-9)  # camera 1 looks along +x
     np.testing.assert_allclose(cols, 1.0)
     np.testing.assert_allclose(conf, 0.5)
+
+
+def test_densified_frames_are_the_registered_ends_and_spread_between():
+    from models.image.reconstructor import _densify_targets
+
+    assert _densify_targets(4, 4, 1) is None  # few frames: all
+    all_reg = _densify_targets(24, 4, 1)
+    assert np.flatnonzero(all_reg).tolist() == [0, 1, 22, 23]
+    reg = np.ones(24, bool)
+    reg[:3] = reg[20:] = False  # both batch ends did not register
+    out = _densify_targets(24, 4, 1, reg)
+    assert np.flatnonzero(out).tolist() == [3, 4, 18, 19] and not (out & ~reg).any()
+    few = np.zeros(24, bool)
+    few[[5, 9, 11]] = True
+    assert np.array_equal(_densify_targets(24, 4, 1, few), few)  # every registered frame

@@ -278,7 +278,8 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
         small = np.stack([_resize(im, ow, oh) for im in rgb]) if step > 1 else rgb
         sparse_small = _sparse_depth(room, T, (oh, ow), step) if step > 1 else sparse
         d_s, c_s = densify_depth(small, T, _scaled_K(res.K, step), sparse_small, config.sweep,
-                                 _densify_targets(f, config.densify_max_frames, config.densify_ends))
+                                 _densify_targets(f, config.densify_max_frames, config.densify_ends,
+                                                  res.registered))
         d_s_small, c_s_small = d_s, c_s
         if step > 1:
             d_s = np.stack([_resize(d, w, h, nearest=True) for d in d_s])
@@ -328,16 +329,22 @@ def _dense_points(images: np.ndarray, T_wc: np.ndarray, K: np.ndarray, depth: np
     return tuple(np.concatenate(x) for x in out)  # type: ignore[return-value]
 
 
-def _densify_targets(f: int, max_frames: Optional[int], ends: int) -> Optional[np.ndarray]:
-    """``(F,)`` bool of the frames to densify (None: all)."""
-    if max_frames is None or f <= max_frames:
-        return None
+def _densify_targets(f: int, max_frames: Optional[int], ends: int,
+                     registered: Optional[np.ndarray] = None) -> Optional[np.ndarray]:
+    """``(F,)`` bool of the frames to densify (None: all): the first and last ``ends``
+    *registered* frames (the ones transition pairs and room-scale ratios read: a batch
+    end that did not register has no pose to densify, and its registered neighbour takes
+    its place in the pairs) and the rest evenly spaced among the registered frames."""
+    reg = np.ones(f, bool) if registered is None else np.asarray(registered, bool)
+    idx = np.flatnonzero(reg)
+    if max_frames is None or idx.size <= max_frames:
+        return None if registered is None or reg.all() else reg.copy()
     out = np.zeros(f, bool)
     e = min(ends, max_frames // 2)
-    out[:e] = out[f - e:] = True
+    out[idx[:e]] = out[idx[idx.size - e:]] = True
     rest = max_frames - 2 * e
     if rest > 0:
-        out[np.linspace(e, f - e - 1, rest).round().astype(int)] = True
+        out[idx[np.linspace(e, idx.size - e - 1, rest).round().astype(int)]] = True
     return out
 
 
