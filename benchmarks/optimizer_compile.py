@@ -115,9 +115,8 @@ def main() -> None:
         f"What it means: the classic emitters compile the optimiser's program in "
         f"{med(c, 'compile_cpu') / med(d, 'compile_cpu'):.2f} x the CPU time of the default ones, and the compiled "
         f"solve takes {med(c, 'run_cpu_ms') / med(d, 'run_cpu_ms'):.2f} x the time, with the same iterations and "
-        "cost; `optimize` therefore uses them for dense single-graph solves of more than 160 unknowns (the "
-        "mapper's 64-slot graph); smaller dense graphs keep the default emitters, whose warm solves are 10-15 % "
-        "faster there for a few seconds of compile. Wall times on a loaded machine are stretched by waiting for a core.",
+        "cost; `optimize` therefore uses them for every dense single-graph solve (the mapper's, and graphs under "
+        "its dense limit). Wall times on a loaded machine are stretched by waiting for a core.",
     ]
     print("\n".join(lines))
     if args.write:

@@ -71,7 +71,6 @@ def _solve_batch_impl(config: OptimizerConfig, graph: RoomPoseGraph, plan, init_
 # smallGrid3D (16 steps) 15-19 s in benchmark runs, too close to the 20 s target.
 _SPARSE_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 _CLASSIC_EMITTER_STEPS = 13
-_FUSION_DENSE_MAX_DOF = 160
 # The longest plans (parking-garage 44 steps, sphere2500 52) are compiled at LLVM
 # optimisation level 1: compile CPU 18.1 -> 12.8 s and 18.9 -> 14.4 s with warm solves
 # as fast (581 vs 561 ms, 1319 vs 1077 ms; pinned, same process). Shorter plans lose
@@ -273,11 +272,11 @@ def optimize(
             f"plan: made for {plan.num_nodes} node slots of {plan.block} dof, the graph has "
             f"{n} slots of {block_size(config)} dof"
         )
-    # Dense single-graph programs above _FUSION_DENSE_MAX_DOF unknowns use the classic
-    # emitters: compile CPU time 27-40 % lower (64 slots, the mapper's graph: 9.2 ->
-    # 6.8 s) for about the same run time (64 slots: median 20.2 vs 17.9 ms per solve).
-    # Smaller ones keep the fusion emitters: 10-15 % faster warm solves (interleaved,
-    # pinned, 8 rooms 0.43 vs 0.49 ms, 16 rooms 0.73 vs 0.86 ms) for 3-7 s of compile.
+    # Dense single-graph programs use the classic emitters: compile CPU time 27-40 %
+    # lower (64 slots, the mapper's graph: 9.2 -> 6.8 s) for about the same run time
+    # (64 slots: median 20.2 vs 17.9 ms per solve). Below 160 unknowns the fusion
+    # emitters' solves are 10-15 % faster (interleaved, pinned: 8 rooms 0.43 vs 0.49 ms,
+    # 16 rooms 0.73 vs 0.86 ms) for 2-3 s more compile per program; the compile wins.
     # Compiler options exist only on a top-level jit: under a transform of the caller's
     # (traced graph) the caller's compilation applies.
     if traced:
@@ -285,8 +284,7 @@ def optimize(
     elif plan is not None:
         classic = plan.num_steps > _CLASSIC_EMITTER_STEPS
     else:
-        classic = (not batched and config.uses_dense(n)
-                   and n * block_size(config) > _FUSION_DENSE_MAX_DOF)
+        classic = not batched and config.uses_dense(n)
     emitters = "classic" if classic else "fusion"
     if classic and plan is not None and plan.num_steps > _LONG_PLAN_STEPS:
         emitters = "long"
