@@ -202,8 +202,7 @@ def _auto_plan(graph: RoomPoseGraph, config: OptimizerConfig, plan=None,
 
 
 def _validate(graph: RoomPoseGraph) -> None:
-    if is_traced(graph):
-        return
+    """Host-side checks of an untraced graph (every graph of a stack)."""
     if _is_batched(graph):
         for k in range(graph.poses.wxyz_xyz_logs.shape[0]):
             check_optimizable(jax.tree_util.tree_map(lambda x: x[k], graph))
@@ -250,10 +249,9 @@ def optimize(
         check ``info.converged`` / ``info.status``.
     """
     config = OptimizerConfig() if config is None else config
-    # One look at the leaves (a few microseconds each time; a warm 8-room solve takes
-    # about 0.4 ms): is any of the graph traced, and is its structure?
-    leaves = jax.tree_util.tree_leaves(graph)
-    traced = any(isinstance(x, jax.core.Tracer) for x in leaves)
+    # Each look at the leaves costs a few microseconds (a warm 8-room solve takes about
+    # 0.4 ms): the structure is only looked at when something is traced.
+    traced = is_traced(graph)
     structure_known = not (traced and is_traced(*_structure_arrays(graph)))
     if validate and not traced:
         _validate(graph)

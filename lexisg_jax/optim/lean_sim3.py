@@ -10,7 +10,7 @@ the exporters and the metrics use :class:`~lexisg_jax.sim3.Sim3`; only the resid
 and implicit differentiation in :mod:`lexisg_jax.optim` call this module, on the same
 ``(..., 8)`` parameters that ``Sim3`` stores, and hand ``Sim3`` values back. It is kept
 separate rather than merged into ``Sim3`` because ``Sim3`` is a ``jaxlie``
-``MatrixLieGroup`` (batched array methods, matrices, ``jaxlie``'s manifold helpers),
+``MatrixLieGroup`` (batched array methods, matrices, ``jaxlie``'s manifold functions),
 and writing it on scalar components would give up that interface for a speed that
 only the solver's inner loop needs. ``tests/test_lean_sim3_parity.py`` checks exp,
 log, compose, inverse and apply and their forward- and reverse-mode derivatives

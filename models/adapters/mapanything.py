@@ -258,7 +258,7 @@ class MapAnythingReconstructor:
                 "repository, e.g. <map-anything>/configs/train.yaml"
             )
         dev = resolve_device(device)
-        helpers = optional_import("mapanything.utils.hf_utils.hf_helpers", _INSTALL, "MapAnything")
+        hf_loading = optional_import("mapanything.utils.hf_utils.hf_helpers", _INSTALL, "MapAnything")
         cfg_json = Path(config_json) if config_json else ckpt.with_name("config.json")
         local = {
             "path": str(Path(hydra_config).resolve()),
@@ -273,7 +273,7 @@ class MapAnythingReconstructor:
             raise ModelSetupError(f"config_json: no file at {config_json}; {entry(weights).download_hint()}")
         with _local_dinov2_hub(torch, str(dinov2_repo) if dinov2_repo else None):
             try:
-                model = helpers.initialize_mapanything_local(local, dev)
+                model = hf_loading.initialize_mapanything_local(local, dev)
             except Exception as exc:
                 if type(exc).__module__.split(".")[0] in ("hydra", "omegaconf"):
                     first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
