@@ -7,7 +7,8 @@ import pytest
 
 pytest.importorskip("pycolmap", reason="the image front-end needs the 'image' extra (pycolmap)")
 
-from models.image.keyframes import KeyframeOptions, _pnp, _rotation_bridge, keyframe_indices  # noqa: E402
+from models.image.keyframes import (KeyframeOptions, _pnp, _rotation_bridge, _triangulate_new,  # noqa: E402
+                                    consecutive_turns, keyframe_indices)
 from models.image.sfm import SfmResult  # noqa: E402
 
 K = np.array([[160.0, 0, 159.5], [0, 160.0, 119.5], [0, 0, 1]])
@@ -116,3 +117,86 @@ def test_a_pair_that_only_turned_gets_its_rotation_and_no_translation():
     assert abs(s - 1) < 0.05
     assert np.abs(T[:3, :3] / s - R.T).max() < 0.01
     assert np.abs(T[:3, 3]).max() < 1e-9
+
+
+def test_a_turning_camera_gets_more_keyframes_and_a_break_keyframes_on_both_sides():
+    turns = np.array([2.0, 2.0, 2.0, 2.0, 2.0, 15.0, 15.0, 15.0, 2.0, np.inf, 2.0, 2.0])
+    kf = keyframe_indices(13, 3, turns, 12.0).tolist()
+    # every 3rd frame while slow, every frame of the 15-degree turns (6, 7, 8), both
+    # frames of the unmatched pair (9, 10), the last frame
+    assert kf == [0, 3, 6, 7, 8, 9, 10, 12]
+    # without turns: the plain rule
+    assert keyframe_indices(13, 3, None, 12.0).tolist() == [0, 3, 6, 9, 12]
+    assert keyframe_indices(13, 3, np.zeros(12), None).tolist() == [0, 3, 6, 9, 12]
+
+
+def test_consecutive_turns_measure_the_rotation_between_frames():
+    X = _scene(400)
+    T1 = np.eye(4)
+    T1[:3, :3] = _rot_y(14.0)
+    T1[:3, 3] = [0.05, 0.0, 0.0]
+    a, b = _project(X, np.eye(4)), _project(X, T1)
+    turns = consecutive_turns({(0, 1): (a, b), (1, 2): (a[:5], b[:5])}, K, 3, 15)
+    assert abs(turns[0] - 14.0) < 1.5
+    assert np.isinf(turns[1])  # too few matches
+
+
+def test_triangulated_points_grow_the_model_and_a_third_frame_registers_against_them():
+    X = _scene(400, seed=7)
+    poses = []
+    for k, (turn, x) in enumerate([(0.0, 0.0), (6.0, 0.5), (12.0, 1.0)]):
+        T = np.eye(4)
+        T[:3, :3] = _rot_y(turn)
+        T[:3, 3] = [x, 0.0, 0.0]
+        poses.append(T)
+    uv = [_project(X, T) + np.random.default_rng(10 + k).normal(0, 0.3, (len(X), 2)) for k, T in enumerate(poses)]
+    res = SfmResult(registered=np.array([True, True, False]),
+                    cam_to_world=np.stack([poses[0], poses[1], np.full((4, 4), np.nan)]), K=K,
+                    points=np.zeros((0, 3)), colors=np.zeros((0, 3)), point_error=np.zeros(0),
+                    obs_frame=np.zeros(0, np.int64), obs_point=np.zeros(0, np.int64), obs_xy=np.zeros((0, 2)),
+                    matches={}, keypoints=[u for u in uv], descriptors=[np.zeros((len(X), 128), np.float32)] * 3)
+    kp2pt = {0: np.full(len(X), -1), 1: np.full(len(X), -1)}
+    kp2pt[1][:20] = 0  # keypoints that already have a point are left alone
+    images = np.full((3, 240, 320, 3), 128, np.uint8)
+    m = np.c_[np.arange(len(X)), np.arange(len(X))]
+    frames, pts, xy, kps = _triangulate_new(res, kp2pt, 1, 0, m, K, images, KeyframeOptions())
+    assert len(res.points) > 300 and not np.isin(np.arange(20), kps[frames == 1]).any()
+    # the new points are where the scene is (rows follow the matches kept)
+    truth = X[kps[frames == 1]]
+    rel = np.linalg.norm(res.points - truth, axis=1) / truth[:, 2]
+    assert np.median(rel) < 0.02 and np.percentile(rel, 95) < 0.1
+    assert (kp2pt[0] >= 0).sum() == len(res.points)
+    # the third camera registers by PnP against the grown model alone
+    have = kp2pt[1] >= 0
+    have[:20] = False
+    got = _pnp(res.points[kp2pt[1][have]], uv[2][have], K, KeyframeOptions(), 15)
+    assert got is not None
+    np.testing.assert_allclose(got[0][:3, 3], poses[2][:3, 3], atol=0.02)
+    # rays that meet at a small angle (a second camera that only turned) add nothing
+    res.points = np.zeros((0, 3))
+    res.colors, res.point_error = np.zeros((0, 3)), np.zeros(0)
+    res.cam_to_world[1] = poses[1].copy()
+    res.cam_to_world[1][:3, 3] = 0.0
+    res.keypoints[1] = _project(X, res.cam_to_world[1])
+    kp2pt = {0: np.full(len(X), -1), 1: np.full(len(X), -1)}
+    out = _triangulate_new(res, kp2pt, 1, 0, m, K, images, KeyframeOptions())
+    assert len(out[0]) == 0 and len(res.points) == 0
+
+
+def test_descriptor_matches_are_mutual_ratio_test_nearest_neighbours_as_opencv_finds_them():
+    import cv2
+
+    from models.image.pairs import match_descriptors
+
+    rng = np.random.default_rng(0)
+    da = rng.normal(size=(300, 128)).astype(np.float32)
+    db = rng.normal(size=(280, 128)).astype(np.float32)
+    db[:150] = da[:150] + rng.normal(0, 0.3, (150, 128)).astype(np.float32)  # planted matches
+    got = {tuple(r) for r in match_descriptors(da, db, 0.8).tolist()}
+    bf = cv2.BFMatcher(cv2.NORM_L2)
+    back = {m[0].queryIdx: m[0].trainIdx for m in bf.knnMatch(db, da, k=1)}
+    ref = {(m.queryIdx, m.trainIdx) for m, n in bf.knnMatch(da, db, k=2)
+           if m.distance < 0.8 * n.distance and back[m.trainIdx] == m.queryIdx}
+    assert got == ref and len(got) >= 140
+    assert {(i, i) for i in range(150)} >= {r for r in got if r[0] < 150}
+    assert match_descriptors(da[:1], db, 0.8).shape == (0, 2)

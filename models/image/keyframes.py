@@ -40,7 +40,7 @@ from .motion import fit_rotation
 from .pairs import match_descriptors, sift_features
 from .sfm import SfmOptions, SfmResult, epipolar_support, run_sfm, timed
 
-__all__ = ["KeyframeOptions", "consecutive_matches", "keyframe_indices", "run_keyframe_sfm", "uses_keyframes"]
+__all__ = ["KeyframeOptions", "consecutive_matches", "consecutive_turns", "keyframe_indices", "run_keyframe_sfm", "uses_keyframes"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,6 +66,20 @@ class KeyframeOptions:
     f = 160 px its residuals are 1.5 px median, 3.1 px at the 90th percentile)."""
     rotation_reach: int = 2
     """Rotation-only poses come from registered frames at most this many frames away."""
+    max_turn_deg: Optional[float] = 12.0
+    """A frame also becomes a keyframe once the camera has turned this much since the last
+    keyframe (the turn of each consecutive pair from its matches, a rotation fit), and
+    where consecutive frames do not match; None: every ``step``-th frame only. A
+    turning camera's keyframes ``step`` frames apart share too few points, and the model
+    COLMAP builds from them goes wrong (measured on a turning batch of 21 frames at
+    13-20 degrees per frame: camera-path error 0.19 m with every third frame, 0.007 m with
+    every frame)."""
+    grow: bool = True
+    """Triangulate new points between each frame PnP registers and the registered frames it
+    was matched with, so the model grows into parts of the room the keyframes did not
+    see and later frames register against them."""
+    min_triangulation_deg: float = 2.0
+    """Smallest angle between the two rays of a new point."""
     fallback_share: float = 0.5
     """Fewer than 3 registered keyframes, or fewer registered frames than this share of
     the batch in the end: SfM on every frame instead."""
@@ -98,10 +112,40 @@ def consecutive_matches(images: np.ndarray, sfm: SfmOptions = SfmOptions(), rati
     return out
 
 
-def keyframe_indices(num_frames: int, step: int) -> np.ndarray:
-    """Batch indices ``0, step, 2 step, ...`` and the last frame."""
-    idx = np.arange(0, num_frames, max(1, step))
-    return idx if idx[-1] == num_frames - 1 else np.append(idx, num_frames - 1)
+def keyframe_indices(num_frames: int, step: int, turns_deg: Optional[np.ndarray] = None,
+                     max_turn_deg: Optional[float] = None) -> np.ndarray:
+    """Batch indices ``0, step, 2 step, ...`` and the last frame; with ``turns_deg``
+    (``(num_frames - 1,)``, the turn from each frame to the next, inf where unmatched) and
+    ``max_turn_deg``, also a keyframe wherever the turn since the last one reaches
+    ``max_turn_deg`` (and on both sides of an unmatched pair), restarting the count of
+    ``step`` there."""
+    step = max(1, step)
+    if turns_deg is None or max_turn_deg is None:
+        idx = np.arange(0, num_frames, step)
+        return idx if idx[-1] == num_frames - 1 else np.append(idx, num_frames - 1)
+    turns = np.asarray(turns_deg, np.float64)
+    out, acc, last = [0], 0.0, 0
+    for k in range(1, num_frames):
+        if not np.isfinite(turns[k - 1]) and out[-1] != k - 1:
+            out.append(k - 1)  # the frame before a break
+            acc, last = 0.0, k - 1
+        acc += turns[k - 1]
+        if k - last >= step or acc >= max_turn_deg or k == num_frames - 1:
+            out.append(k)
+            acc, last = 0.0, k
+    return np.asarray(out, np.int64)
+
+
+def consecutive_turns(matches, K: np.ndarray, num_frames: int, min_matches: int) -> np.ndarray:
+    """Turn (degrees) from each frame to the next, from the rotation that best fits their
+    matches (``matches`` as :func:`consecutive_matches`); inf where fewer than
+    ``min_matches`` matches."""
+    out = np.full(max(num_frames - 1, 0), np.inf)
+    for (a, b), (xa, xb) in matches.items():
+        if b == a + 1 and len(xa) >= min_matches:
+            R, _ = fit_rotation(K, xa, xb)
+            out[a] = np.degrees(np.linalg.norm(cv2.Rodrigues(R)[0]))
+    return out
 
 
 def _lift(res: SfmResult, kf: np.ndarray, f: int) -> SfmResult:
@@ -147,9 +191,12 @@ def _pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, options: KeyframeOptio
 
 def run_keyframe_sfm(images: np.ndarray, K: np.ndarray, sfm: SfmOptions = SfmOptions(),
                      options: KeyframeOptions = KeyframeOptions(),
-                     seconds: Optional[Dict[str, float]] = None) -> Tuple[SfmResult, Dict[str, int]]:
+                     seconds: Optional[Dict[str, float]] = None,
+                     consecutive: Optional[dict] = None) -> Tuple[SfmResult, Dict[str, int]]:
     """Reconstruct ``(F, H, W, 3)`` uint8 frames; also counts of how frames registered
     (``keyframes``, ``pnp``, ``rotation``, ``fallback``: 1 when SfM ran on every frame).
+    ``consecutive``: :func:`consecutive_matches` of the frames, which places keyframes
+    by the camera's turn (``options.max_turn_deg``); computed here when needed.
 
     ``seconds`` (optional) accumulates wall time per step as :func:`.sfm.run_sfm` does,
     plus ``pnp`` (PnP and rotation-only poses); the other frames' SIFT counts as
@@ -160,7 +207,16 @@ def run_keyframe_sfm(images: np.ndarray, K: np.ndarray, sfm: SfmOptions = SfmOpt
         res = run_sfm(images, K, sfm, seconds)
         counts["keyframes"] = int(res.registered.sum())
         return res, counts
-    kf = keyframe_indices(f, options.step)
+    turns = None
+    if options.max_turn_deg is not None:
+        if consecutive is None:
+            consecutive = consecutive_matches(images, sfm, options.ratio, seconds)
+        turns = consecutive_turns(consecutive, K, f, sfm.min_inliers)
+    kf = keyframe_indices(f, options.step, turns, options.max_turn_deg)
+    if len(kf) == f:  # every frame is a keyframe: plain SfM
+        res = run_sfm(images, K, sfm, seconds)
+        counts["keyframes"] = int(res.registered.sum())
+        return res, counts
     res_k = run_sfm(images[kf], K, sfm, seconds)
     if res_k.registered.sum() < 3:
         return _fallback(images, K, sfm, counts, seconds)
@@ -187,12 +243,13 @@ def run_keyframe_sfm(images: np.ndarray, K: np.ndarray, sfm: SfmOptions = SfmOpt
                 continue
             near = sorted(kp2pt, key=lambda k: (abs(k - j), k))[:options.neighbours]
             xy_j = res.keypoints[j]
-            rows, seen = [], set()
+            rows, seen, found = [], set(), {}
             for k in near:
                 with timed(seconds, "matching"):
                     m = match_descriptors(res.descriptors[j], res.descriptors[k], options.ratio)
                 if len(m) == 0:
                     continue
+                found[k] = m
                 pid = kp2pt[k][m[:, 1]]
                 for (a, b), p in zip(m, pid):
                     if p >= 0 and a not in seen:
@@ -222,6 +279,12 @@ def run_keyframe_sfm(images: np.ndarray, K: np.ndarray, sfm: SfmOptions = SfmOpt
                 a, b = (j, int(k)) if j < k else (int(k), j)
                 xa, xb = (xy_j[s[:, 0]], res.keypoints[k][s[:, 3]])
                 res.matches[(a, b)] = (xa, xb) if j < k else (xb, xa)
+            if options.grow:
+                with timed(seconds, "pnp"):
+                    for k, m in found.items():
+                        new_obs = _triangulate_new(res, kp2pt, j, k, m, Kr, images, options)
+                        for acc, part in zip((obs_f, obs_p, obs_xy, obs_kp), new_obs):
+                            acc.append(part)
     with timed(seconds, "pnp"):
         _rotation_bridge(res, Kr, options, sfm.min_inliers, counts)
     if res.registered.sum() < options.fallback_share * f:
@@ -230,6 +293,61 @@ def run_keyframe_sfm(images: np.ndarray, K: np.ndarray, sfm: SfmOptions = SfmOpt
                               obs_xy=np.concatenate(obs_xy), obs_kp=np.concatenate(obs_kp))
     res.support = epipolar_support(res)
     return res, counts
+
+
+def _triangulate_new(res: SfmResult, kp2pt: Dict[int, np.ndarray], j: int, k: int, m: np.ndarray,
+                     K: np.ndarray, images: np.ndarray, options: KeyframeOptions):
+    """New points from the matches ``m`` (rows ``(kp of j, kp of k)``) of two registered
+    frames where neither keypoint has a point yet; kept when both rays see it in front,
+    both reprojections are within ``reprojection_px`` and the rays meet at
+    ``min_triangulation_deg`` or more. Appends to ``res.points`` / ``colors`` /
+    ``point_error``, updates ``kp2pt`` and returns the new observations
+    ``(frames, points, xy, keypoints)``."""
+    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0, np.int64))
+    free = (kp2pt[j][m[:, 0]] < 0) & (kp2pt[k][m[:, 1]] < 0)
+    m = m[free]
+    if len(m) < 8:
+        return empty
+    xa, xb = res.keypoints[j][m[:, 0]].astype(np.float64), res.keypoints[k][m[:, 1]].astype(np.float64)
+    Ta, Tb = res.cam_to_world[j], res.cam_to_world[k]
+
+    def projection(T):
+        Rw = T[:3, :3].T
+        return K @ np.hstack([Rw, (-Rw @ T[:3, 3])[:, None]])
+
+    Pa, Pb = projection(Ta), projection(Tb)
+    X = cv2.triangulatePoints(Pa, Pb, xa.T, xb.T)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        X = (X[:3] / X[3]).T
+    ok = np.isfinite(X).all(axis=1)
+    errs = []
+    for P, x in ((Pa, xa), (Pb, xb)):
+        h = np.c_[X, np.ones(len(X))] @ P.T
+        z = h[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            e = np.linalg.norm(h[:, :2] / z[:, None] - x, axis=1)
+        ok &= (z > 1e-9) & (e < options.reprojection_px)
+        errs.append(e)
+    ra, rb = X - Ta[:3, 3], X - Tb[:3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cos = (ra * rb).sum(1) / (np.linalg.norm(ra, axis=1) * np.linalg.norm(rb, axis=1))
+    ok &= cos < np.cos(np.radians(options.min_triangulation_deg))
+    if ok.sum() < 8:
+        return empty
+    m, X, xa, xb = m[ok], X[ok], xa[ok], xb[ok]
+    err = 0.5 * (errs[0][ok] + errs[1][ok])
+    first = len(res.points)
+    ids = np.arange(first, first + len(X))
+    px = np.clip(np.rint(xa).astype(int), 0, [images.shape[2] - 1, images.shape[1] - 1])
+    cols = images[j][px[:, 1], px[:, 0]].astype(np.float64) / 255.0
+    res.points = np.concatenate([res.points.reshape(-1, 3), X])
+    res.colors = np.concatenate([res.colors.reshape(-1, 3), cols])
+    res.point_error = np.concatenate([res.point_error, err])
+    kp2pt[j][m[:, 0]] = ids
+    kp2pt[k][m[:, 1]] = ids
+    n = len(ids)
+    return (np.r_[np.full(n, j, np.int64), np.full(n, k, np.int64)], np.r_[ids, ids],
+            np.r_[xa, xb], np.r_[m[:, 0], m[:, 1]].astype(np.int64))
 
 
 def _fallback(images: np.ndarray, K: np.ndarray, sfm: SfmOptions, counts: Dict[str, int],

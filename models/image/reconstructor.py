@@ -43,6 +43,7 @@ from lexisg_jax.errors import LexisgError
 from lexisg_jax.protocols import PairEstimate, RoomReconstruction, check_frame_ids, check_images
 from lexisg_jax.sim3 import Sim3
 
+from .consistency import ConsistencyOptions, consistent_part, frame_matches
 from .densify import SweepOptions
 from .keyframes import KeyframeOptions, consecutive_matches, run_keyframe_sfm, uses_keyframes
 from .motion import check_rotation_only
@@ -107,6 +108,9 @@ class ImageFrontendConfig:
     sfm: SfmOptions = SfmOptions()
     keyframes: KeyframeOptions = KeyframeOptions()
     """COLMAP on every ``keyframes.step``-th frame, the others by PnP (:mod:`.keyframes`)."""
+    consistency: ConsistencyOptions = ConsistencyOptions()
+    """Keep the part of the model that consecutive frames' own matches support
+    (:mod:`.consistency`)."""
 
 
 @dataclasses.dataclass
@@ -236,14 +240,21 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
     t0 = time.perf_counter()
     seconds: dict = {}
     sfm_options = dataclasses.replace(config.sfm, refine_focal=refine)
+    consecutive = None
     if uses_keyframes(f, config.keyframes):
         # Degenerate motion first, from consecutive frames: SfM on keyframes of a camera
         # that only turns can still build a (wrong) model with invented translation.
-        motion = check_rotation_only(consecutive_matches(rgb, sfm_options, seconds=seconds), K, f,
-                                     min_matches=config.sfm.min_inliers)
+        consecutive = consecutive_matches(rgb, sfm_options, seconds=seconds)
+        motion = check_rotation_only(consecutive, K, f, min_matches=config.sfm.min_inliers)
         if motion.degenerate:
             return degenerate(motion)
-    res, counts = run_keyframe_sfm(rgb, K, sfm_options, config.keyframes, seconds)
+    res, counts = run_keyframe_sfm(rgb, K, sfm_options, config.keyframes, seconds, consecutive)
+    cut_notes: list = []
+    if config.consistency.enabled and res.registered.sum() >= 2:
+        links = frame_matches(rgb, res.registered, sfm_options, config.keyframes.ratio, consecutive)
+        res, cut_notes = consistent_part(res, links, res.K, config.consistency)
+        for note in cut_notes:
+            warnings.warn(f"model cut: {note}", ImageFrontendWarning, stacklevel=2)
     seconds["sfm"] = time.perf_counter() - t0
     nreg = int(res.registered.sum())
     need = min(f, max(config.min_registered, int(np.ceil(config.min_registered_share * f))))
@@ -252,7 +263,8 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
         return degenerate(motion)
     if nreg < need:
         reason = (f"too few registered frames: {nreg} of {f} (need {need})"
-                  + (f"; {res.reason}" if res.reason else ""))
+                  + (f"; {res.reason}" if res.reason else "")
+                  + "".join(f"; model cut: {note}" for note in cut_notes))
         if config.on_failure == "raise":
             raise ImageFrontendError(reason)
         nan = np.full((f, 4, 4), np.nan)
@@ -297,7 +309,7 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
         dp, dc, dfr, dconf = _dense_points(small, T, _scaled_K(res.K, step), d_s_small, c_s_small, sparse_small)
         pts, colors = np.concatenate([pts, dp]), np.concatenate([colors.reshape(-1, 3), dc])
         pframe, pconf = np.concatenate([pframe, dfr]), np.concatenate([pconf, dconf])
-    notes = []
+    notes = [f"model cut: {note}" for note in cut_notes]
     if nreg < f:
         missing = np.flatnonzero(~res.registered).tolist()
         notes.append(f"{f - nreg} of {f} frames did not register (batch indices {missing})")
