@@ -12,15 +12,15 @@ from models.image.sfm import SfmResult  # noqa: E402
 from test_image_keyframes import K, _project, _rot_y  # noqa: E402
 
 
-def _walk(n: int, turn: float = 8.0):
-    """A camera turning ``turn`` degrees and stepping 5 cm per frame in front of points."""
+def _walk(n: int, turn: float = 8.0, step=(0.05, 0.0, 0.0)):
+    """A camera turning ``turn`` degrees and moving ``step`` per frame in front of points."""
     rng = np.random.default_rng(0)
-    X = np.c_[rng.uniform(-6, 6, 3000), rng.uniform(-1.5, 1.5, 3000), rng.uniform(3, 8, 3000)]
+    X = np.c_[rng.uniform(-6, 6, 3000), rng.uniform(-1.5, 1.5, 3000), rng.uniform(3, 12, 3000)]
     poses = []
     for k in range(n):
         T = np.eye(4)
         T[:3, :3] = _rot_y(turn * k)
-        T[:3, 3] = [0.05 * k, 0.0, 0.0]
+        T[:3, 3] = np.asarray(step) * k
         poses.append(T)
     matches = {}
     for k in range(n - 1):
@@ -74,3 +74,15 @@ def test_parts_joined_only_across_unregistered_frames_without_matches_are_cut_un
     res.matches = {(1, 6): (np.zeros((150, 2)), np.zeros((150, 2)))}
     out, notes = consistent_part(res, matches, K)
     assert out.registered.tolist() == reg.tolist() and notes == []
+
+
+def test_a_corridor_folded_onto_itself_is_cut_where_the_model_steps_backwards():
+    poses, matches = _walk(8, turn=1.0, step=(0.0, 0.0, 0.4))  # walking forward down a corridor
+    folded = poses.copy()
+    folded[5:, :3, 3] -= [0.0, 0.0, 2.0]  # frames 5-7 placed back where frames 0-2 were
+    reg = np.ones(8, bool)
+    out, notes = consistent_part(_result(folded, reg, [0, 1], [0, 0], 1), matches, K)
+    assert out.registered.tolist() == [True] * 5 + [False] * 3
+    assert len(notes) == 1 and "frames 4 and 5" in notes[0] and "steps" in notes[0]
+    same, none = consistent_part(_result(poses, reg, [0, 1], [0, 0], 1), matches, K)
+    assert none == [] and same.registered.all()

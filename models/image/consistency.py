@@ -13,6 +13,10 @@ choose:
 * two registered frames adjacent in the batch whose matches fit a rotation (the turn
   between them, :func:`.motion.fit_rotation`) that differs from the model's relative
   rotation by more than ``max_turn_error_deg`` are *contradicted*;
+* two registered frames adjacent in the batch whose matches show parallax, and whose
+  essential matrix puts the second camera in a direction more than
+  ``max_step_error_deg`` from where the model puts it, are contradicted too (a corridor
+  of repeated doors folded onto itself: frames further along placed back at its start);
 * two registered frames separated only by unregistered frames are *unsupported* when
   they have fewer than ``min_matches`` matches and the model holds fewer than
   ``min_gap_support`` verified matches between frames on the two sides.
@@ -53,8 +57,27 @@ class ConsistencyOptions:
     min_matches: int = 30
     """Matches a link needs to be tested (adjacent frames) or to count as support
     (frames across an unregistered run)."""
+    max_step_error_deg: float = 120.0
+    """Largest angle between the model's step from one frame to the next and the step
+    direction of their essential matrix, tested where the matches show parallax ..."""
+    min_parallax_px: float = 3.0
+    """... (the median residual of the best pure rotation at least this many pixels)."""
     min_gap_support: int = 100
     """... or the model's verified matches between frames on the two sides of the run."""
+
+
+def _step_direction(K: np.ndarray, xa: np.ndarray, xb: np.ndarray, min_inliers: int) -> Optional[np.ndarray]:
+    """Unit direction of camera b's centre in camera a's frame, from the essential matrix
+    of the matches (OpenCV, RANSAC at 1 px; the cheirality check fixes the sign), or None."""
+    xa, xb = np.asarray(xa, np.float64), np.asarray(xb, np.float64)
+    E, mask = cv2.findEssentialMat(xa, xb, K, cv2.RANSAC, 0.999, 1.0)
+    if E is None or E.shape != (3, 3) or mask is None or int(mask.sum()) < min_inliers:
+        return None
+    n, R, t, _ = cv2.recoverPose(E, xa, xb, K, mask=mask.copy())
+    if n < min_inliers:
+        return None
+    c = -R.T @ t.ravel()  # x_b = R x_a + t: b's centre in a's frame
+    return c / np.linalg.norm(c)
 
 
 def _angle_deg(R: np.ndarray) -> float:
@@ -87,13 +110,28 @@ def consistent_part(res: SfmResult, matches: Matches, K: np.ndarray,
             continue
         if n < options.min_matches:
             continue
-        R_fit, _ = fit_rotation(K, xa, xb)  # rays of a -> rays of b
+        R_fit, resid = fit_rotation(K, xa, xb)  # rays of a -> rays of b
         Ta, Tb = res.cam_to_world[a], res.cam_to_world[b]
         R_model = Tb[:3, :3].T @ Ta[:3, :3]
         err = _angle_deg(R_model @ R_fit.T)
         if err > options.max_turn_error_deg:
             cuts.append(b)
             notes.append(f"frames {a} and {b}: the model turns them {err:.0f} degrees away from what "
+                         f"their {n} matches show")
+            continue
+        if np.median(resid) < options.min_parallax_px:
+            continue  # (nearly) a pure turn: the direction of the step is not observed
+        step = _step_direction(K, xa, xb, options.min_matches)
+        if step is None:
+            continue
+        c_model = (np.linalg.inv(Ta) @ np.append(Tb[:3, 3], 1.0))[:3]  # b's centre in camera a
+        norm = np.linalg.norm(c_model)
+        if norm <= 0:
+            continue
+        dev = float(np.degrees(np.arccos(np.clip(c_model @ step / norm, -1.0, 1.0))))
+        if dev > options.max_step_error_deg:
+            cuts.append(b)
+            notes.append(f"frames {a} and {b}: the model steps {dev:.0f} degrees away from the direction "
                          f"their {n} matches show")
     if not cuts:
         return res, []

@@ -126,7 +126,8 @@ def _extract(grey: np.ndarray, max_features: int, first_octave: int) -> Tuple[np
     extractor = _extractor(int(max_features), int(first_octave))
     kp, desc = extractor.extract_from_uint8_array(np.ascontiguousarray(grey))
     xy = np.asarray(pycolmap.keypoints_to_matrix(kp), np.float64).reshape(-1, 4)[:, :2] - 0.5
-    return xy, np.asarray(desc.data, np.float32).reshape(len(xy), -1)
+    arr = np.asarray(desc.data, np.float32)
+    return xy, (arr.reshape(len(xy), -1) if len(xy) else np.zeros((0, 128), np.float32))
 
 
 def match_descriptors(da: np.ndarray, db: np.ndarray, ratio: float) -> np.ndarray:
