@@ -10,8 +10,10 @@ apartments rendered by ray casting, i.e. SIMULATED worlds), both front ends map 
 same rendered frames with the same mapper (rooms mode, loop closure on, objects off):
 
 * ``image``: :mod:`models.image` from the pixels alone (COLMAP per room batch of at
-  most 24 frames, plane-sweep depth whose pixels join the room clouds, pixel-novelty room
-  cues); intrinsics given (the renderer's camera), as a calibrated camera would be;
+  most 60 frames, the batch of ``lexisg run``; each model cut to the part its consecutive
+  frames' matches support; plane-sweep depth whose pixels join the room clouds,
+  pixel-novelty room cues); intrinsics given (the renderer's camera), as a calibrated
+  camera would be;
   consecutive rooms without a valid pair linked by a motion prior
   (``MapperConfig.weak_edge_prior``), optionally a length cut (``--max-room-frames``);
 * ``simulated``: :mod:`models.simulated` (ground truth with model-like noise), batch 60.
@@ -56,11 +58,12 @@ from lexisg_jax.mapper.evaluation import score_map  # noqa: E402
 from models.image.frontend import make_image_frontend  # noqa: E402
 from models.simulated import SimulatedNoise, make_simulated_frontend  # noqa: E402
 
-IMAGE_BATCH = 24
+from lexisg_jax.cli.common import IMAGE_BATCH  # noqa: E402  (the image front end's batch in run and demo)
 IMAGE_MAPPER = {"max_room_frames": 0, "pair_frames": 3, "weak_edge_prior": True}
 """Mapper settings of the image column beside the batch size (``--max-room-frames``,
-``--pair-frames``): no length cut by default (on the development world, cuts at 24 and 48
-frames registered more frames but gave no better map ATE and cost 3-4x the time);
+``--pair-frames``): no length cut by default (on the development world with 24-frame batches,
+cuts at 24 and 40 frames registered more frames, 94 % at 24, but gave no better map ATE,
+3.6 and 3.9 m against 3.1 m without, at 2-3x the time);
 consecutive rooms without a valid pair are linked by a motion prior instead of the identity."""
 
 

@@ -16,11 +16,14 @@ SINGLE_THREAD_BLAS = "1"
 
 #: Front-end name -> "module:factory" (imported only when asked for).
 SIMULATED = "simulated"
-#: The image-only front end (entry point of that name): the default of run and demo.
+#: The image-only front end (entry point of that name): the default of run.
 IMAGE = "image"
 FRONT_ENDS = (IMAGE, SIMULATED)
-#: Frames per room batch with the image front end (COLMAP's cost grows with the batch).
-IMAGE_BATCH = 24
+#: Frames per room batch with the image front end: the paper's 60. A long room subsampled
+#: to fewer frames leaves turns of 40-80 degrees between batch frames, which no two-view
+#: geometry bridges (on the development world: 2 of 15 rooms failed at 60, 6 at 24, at
+#: about the same time, since failing batches cost as much as registering ones).
+IMAGE_BATCH = 60
 
 
 class UserError(LexisgError):

@@ -62,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
 
-    d = sub.add_parser("demo", help="synthetic apartment -> dataset -> map (image-only front end by default) -> outputs + metrics")
+    d = sub.add_parser("demo", help="synthetic apartment -> dataset -> map (simulated front end by default) -> outputs + metrics")
     d.add_argument("--out", default="lexisg_demo", help="output folder (default ./lexisg_demo); the rendered "
                    "dataset goes to OUT/dataset/ ('lexisg eval OUT' scores against it)")
     d.add_argument("--rooms", type=_positive_int, default=4, help="rooms besides the corridor (3..12, default 4)")

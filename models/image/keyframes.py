@@ -2,8 +2,11 @@
 
 Incremental SfM over every frame of a room batch spends most of its time in matching
 (all pairs) and in the repeated bundle adjustments of the growing model. Here COLMAP
-(:func:`.sfm.run_sfm`) reconstructs only every ``step``-th frame of the batch (and its
-last); every other frame is then registered against the triangulated points:
+(:func:`.sfm.run_sfm`) reconstructs only the keyframes: every ``step``-th frame of the
+batch (and its last), and every frame where the camera has turned ``max_turn_deg`` since
+the last keyframe (measured from consecutive frames' matches), since keyframes of a
+turning camera ``step`` frames apart share too few points for a right model. Every other
+frame is then registered against the triangulated points:
 
 1. its SIFT features (COLMAP's extractor, in memory) are matched to the nearest
    registered frames in time (mutual nearest neighbours with Lowe's ratio, OpenCV);
@@ -11,8 +14,10 @@ last); every other frame is then registered against the triangulated points:
    correspondences, and OpenCV's ``solvePnPRansac`` (AP3P inside RANSAC) followed by a
    Levenberg-Marquardt refinement on the inliers gives the pose. A registered frame's
    inliers become its observations (sparse depth), and it joins the frames later
-   frames are matched with, so a camera turning on the spot keeps registering as long
-   as it sees points of the model;
+   frames are matched with. Its matches with those frames that have no point yet are
+   triangulated (both rays in front, reprojection within ``reprojection_px``, rays
+   meeting at ``min_triangulation_deg`` or more), so the model grows into the parts of
+   the room the keyframes did not see and the next frames register against them;
 3. a frame that PnP cannot register but that matches an adjacent registered frame
    under a pure rotation (every match explained by ``x_b ~ K R K^-1 x_a`` within
    ``rotation_px``) gets that frame's centre and the rotated orientation. This is the
