@@ -88,3 +88,60 @@ def test_chordal_start_by_sparse_cholesky_equals_the_dense_one():
     dense = np.asarray(chordal_params(g, "sim3"))
     sparse = np.asarray(chordal_params(g, "sim3", plan_sparse(g, 3)))
     np.testing.assert_allclose(sparse, dense, atol=1e-10)
+
+
+def _rotation_only_cost_and_gradient(graph, params):
+    """SE-Sync-weighted ``sum kappa |Log(R~^T R_i^T R_j)|^2`` in numpy (scipy's rotation
+    log) and its gradient in right increments by central differences."""
+    from scipy.spatial.transform import Rotation
+
+    from lexisg_jax.optim.initialisation import isotropic_weights
+
+    valid = np.asarray(graph.edges.valid)
+    ei, ej = np.asarray(graph.edges.i)[valid], np.asarray(graph.edges.j)[valid]
+    kappa = np.asarray(isotropic_weights(graph.edges.sqrt_info)[1])[valid]
+    wxyz = np.asarray(graph.edges.measured.wxyz_xyz_logs)[valid, :4]
+    rz = Rotation.from_quat(wxyz[:, [1, 2, 3, 0]]).as_matrix()
+    rot = Rotation.from_quat(np.asarray(params)[:, [1, 2, 3, 0]]).as_matrix()
+
+    def cost(r):
+        err = np.swapaxes(rz, 1, 2) @ np.swapaxes(r[ei], 1, 2) @ r[ej]
+        return float(np.sum(kappa * np.sum(Rotation.from_matrix(err).as_rotvec() ** 2, 1)))
+
+    free = np.asarray(graph.node_mask) & (np.arange(rot.shape[0]) != int(graph.anchor))
+    grad = np.zeros((rot.shape[0], 3))
+    h = 1e-6
+    for n in np.flatnonzero(free):
+        for a in range(3):
+            d = np.zeros(3)
+            d[a] = h
+            up, down = rot.copy(), rot.copy()
+            up[n] = rot[n] @ Rotation.from_rotvec(d).as_matrix()
+            down[n] = rot[n] @ Rotation.from_rotvec(-d).as_matrix()
+            grad[n, a] = (cost(up) - cost(down)) / (2 * h)
+    return cost(rot), np.abs(grad).max()
+
+
+def test_rotation_steps_after_the_chordal_rotations_descend_to_the_rotation_only_optimum(graphs):
+    # The relaxation's rotations are off the rotation-only optimum; each Gauss-Newton
+    # step lowers that cost, and the steps approach its stationary point (linearly: the
+    # residuals are noise-sized, not small; a wrong Jacobian would stall with a gradient
+    # left).
+    g, _ = graphs
+    costs, grads = zip(*[_rotation_only_cost_and_gradient(g, chordal_params(g, "se3", None, k))
+                         for k in (0, 1, 6)])
+    assert costs[1] < costs[0] and costs[2] <= costs[1] * (1 + 1e-12)
+    assert grads[1] < 0.2 * grads[0] and grads[2] < 1e-3 * grads[0]
+    plain = np.asarray(chordal_params(g, "sim3", None, 0))
+    refined = np.asarray(chordal_params(g, "sim3", None, 1))
+    assert np.abs(refined[:, :4] - plain[:, :4]).max() > 1e-6
+    np.testing.assert_allclose(refined[:, 7], plain[:, 7], atol=1e-12)  # log-scales: unchanged
+
+
+def test_chordal_start_damps_its_first_steps_with_its_own_lambda():
+    assert OptimizerConfig(init="chordal").initial_lambda() == 1e-3
+    assert OptimizerConfig(init="chordal", chordal_lambda_initial=None,
+                           lambda_initial=2e-4).initial_lambda() == 2e-4
+    assert OptimizerConfig(init="odometry").initial_lambda() == 1e-5
+    with pytest.raises(LexisgError, match="config.chordal_rotation_steps"):
+        OptimizerConfig(chordal_rotation_steps=-1)

@@ -20,7 +20,6 @@ the implicit function theorem (:mod:`lexisg_jax.optim.implicit`).
 from __future__ import annotations
 
 import hashlib
-import weakref
 from collections import OrderedDict
 from functools import partial
 
@@ -31,8 +30,9 @@ from ..errors import LexisgError
 from ..graph import RoomPoseGraph
 from ..sim3 import Sim3
 from ..validation import is_traced
-from .checks import check_optimizable
+from .checks import check_optimizable, structure_arrays
 from .config import OptimizeInfo, OptimizerConfig, block_size
+from .identity_cache import IdentityCache
 from .implicit import solve_differentiable
 from .residuals import graph_cost
 from .sparse_cholesky import BatchPlan, SparsePlan, plan_batch, plan_sparse
@@ -94,45 +94,30 @@ _SOLVERS = {
 _solve_one, _solve_batch = _SOLVERS[False, "fusion"], _SOLVERS[True, "fusion"]
 
 
-def _structure_arrays(graph: RoomPoseGraph) -> tuple:
-    return (graph.edges.i, graph.edges.j, graph.edges.valid, graph.node_mask, graph.anchor)
-
-
 def _structure_key(graph: RoomPoseGraph, block: int) -> bytes:
     h = hashlib.blake2b(digest_size=20)
     h.update(bytes([block]))
-    for x in _structure_arrays(graph):
+    for x in structure_arrays(graph):
         a = onp.asarray(x)
         h.update(str((a.shape, a.dtype.str)).encode())
         h.update(a.tobytes())
     return h.digest()
 
 
-# The last few (structure arrays, block) -> plan lookups by object identity: arrays
-# are immutable, so the very same array objects (a graph solved again, or the graph
-# ``optimize`` returned, which shares the input's edges) have the same structure.
-# Skips copying and hashing the index arrays (~45 us of a ~1 ms 32-room solve;
-# numpy arrays, which can change in place, always go through the hash).
-_IDENTITY_CACHE: "OrderedDict[tuple, tuple]" = OrderedDict()
+# The last few (structure arrays, block) -> plan lookups by object identity
+# (:mod:`identity_cache`): skips copying and hashing the index arrays (~45 us of a
+# ~1 ms 32-room solve).
+_IDENTITY_CACHE = IdentityCache(_PLAN_CACHE_SIZE)
 
 
-def _identity_lookup(graph: RoomPoseGraph, block: int):
-    arrays = _structure_arrays(graph)
-    key = (block,) + tuple(id(a) for a in arrays)
-    hit = _IDENTITY_CACHE.get(key)
-    if hit is not None and all(r() is a for r, a in zip(hit[0], arrays)):
-        _IDENTITY_CACHE.move_to_end(key)
-        return key, hit[1]
-    return key, None
-
-
-def _identity_store(key: tuple, graph: RoomPoseGraph, plan: SparsePlan) -> None:
-    arrays = _structure_arrays(graph)
-    if not all(isinstance(a, jax.Array) for a in arrays):
-        return  # numpy arrays can change in place: only jax arrays are cached by identity
-    _IDENTITY_CACHE[key] = (tuple(weakref.ref(a) for a in arrays), plan)
-    while len(_IDENTITY_CACHE) > _PLAN_CACHE_SIZE:
-        _IDENTITY_CACHE.popitem(last=False)
+def _plan_of(graph: RoomPoseGraph, block: int) -> SparsePlan:
+    """The (cached) sparse plan of ``graph``'s structure with ``block x block`` blocks."""
+    arrays = structure_arrays(graph)
+    plan = _IDENTITY_CACHE.get(block, arrays)
+    if plan is None:
+        plan = _cached(_structure_key(graph, block), lambda: plan_sparse(graph, block))
+        _IDENTITY_CACHE.put(block, arrays, plan)
+    return plan
 
 
 def sparse_plan(graph: RoomPoseGraph, config: OptimizerConfig | None = None) -> SparsePlan:
@@ -148,13 +133,7 @@ def sparse_plan(graph: RoomPoseGraph, config: OptimizerConfig | None = None) -> 
     dissection; see :mod:`lexisg_jax.optim.sparse_cholesky`.
     """
     config = OptimizerConfig() if config is None else config
-    nb = block_size(config)
-    ident, plan = _identity_lookup(graph, nb)
-    if plan is not None:
-        return plan
-    plan = _cached(_structure_key(graph, nb), lambda: plan_sparse(graph, nb))
-    _identity_store(ident, graph, plan)
-    return plan
+    return _plan_of(graph, block_size(config))
 
 
 def _cached(key: bytes, make):
@@ -193,7 +172,7 @@ def _auto_plan(graph: RoomPoseGraph, config: OptimizerConfig, plan=None,
     that traces poses or measurements but not the edges' indices (``jax.grad``) it works."""
     batched = _is_batched(graph)
     if structure_known is None:
-        structure_known = not is_traced(*_structure_arrays(graph))
+        structure_known = not is_traced(*structure_arrays(graph))
     if batched:
         config = config.for_batch(plannable=plan is not None or structure_known)
     if plan is None and structure_known and config.wants_sparse(graph.node_mask.shape[-1]):
@@ -252,7 +231,7 @@ def optimize(
     # Each look at the leaves costs a few microseconds (a warm 8-room solve takes about
     # 0.4 ms): the structure is only looked at when something is traced.
     traced = is_traced(graph)
-    structure_known = not (traced and is_traced(*_structure_arrays(graph)))
+    structure_known = not (traced and is_traced(*structure_arrays(graph)))
     if validate and not traced:
         _validate(graph)
     batched = _is_batched(graph)
@@ -289,7 +268,7 @@ def optimize(
     init_plan = None
     if config.init == "chordal" and not batched and plan is not None and structure_known:
         # the start's 3x3-block solves are sparse too
-        init_plan = _cached(_structure_key(graph, 3), lambda: plan_sparse(graph, 3))
+        init_plan = _plan_of(graph, 3)
     args = (config, graph, plan) if init_plan is None else (config, graph, plan, init_plan)
     params, info = _SOLVERS[batched, emitters](*args)
     solved = RoomPoseGraph(

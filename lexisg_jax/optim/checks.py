@@ -9,8 +9,15 @@ from scipy.sparse.csgraph import connected_components
 from ..errors import LexisgError, field_error
 from ..graph import RoomPoseGraph
 from ..validation import validate_room_graph
+from .identity_cache import IdentityCache
 
-__all__ = ["check_optimizable"]
+__all__ = ["check_optimizable", "structure_arrays"]
+
+
+def structure_arrays(graph: RoomPoseGraph) -> tuple:
+    """The leaves that make a graph's structure: edge indices and validity, node mask,
+    anchor (what sparse plans and the connectivity check depend on)."""
+    return (graph.edges.i, graph.edges.j, graph.edges.valid, graph.node_mask, graph.anchor)
 
 
 def check_optimizable(graph: RoomPoseGraph) -> None:
@@ -23,6 +30,19 @@ def check_optimizable(graph: RoomPoseGraph) -> None:
     component would be unconstrained.
     """
     validate_room_graph(graph)
+    structure = structure_arrays(graph)
+    if _CONNECTED.get("connected", structure):
+        return  # these very arrays passed the structure checks below already
+    _check_connected(graph)
+    _CONNECTED.put("connected", structure, True)
+
+
+# Structures (by array identity) that passed the connectivity check: a graph solved
+# again skips it (scipy's connected components, ~0.4 ms of a ~7 ms 64-room solve).
+_CONNECTED = IdentityCache(16)
+
+
+def _check_connected(graph: RoomPoseGraph) -> None:
     mask = onp.asarray(graph.node_mask)
     valid = onp.asarray(graph.edges.valid)
     live = onp.nonzero(mask)[0]

@@ -70,6 +70,14 @@ class OptimizerConfig:
         LM damping: ``(J^T W J + lambda D) delta = -J^T W r``; on an accepted
         step ``lambda /= lambda_factor``, on a rejected one ``lambda *= lambda_factor``
         (GTSAM: 1e-5, 10, 1e5); ``lambda_min`` is a lower bound (GTSAM: 0).
+    chordal_lambda_initial
+        The initial ``lambda`` when ``init="chordal"`` (instead of ``lambda_initial``;
+        ``None``: ``lambda_initial``). From the chordal start the undamped steps of
+        large-noise graphs move far along directions of little curvature and are
+        rejected, one wasted solve each while ``lambda`` climbs by ``lambda_factor``.
+        On the 36 hard graphs of ``benchmarks/pose_graph_global.py --quick``, 1e-3
+        never took more LM steps than 1e-5 and saved 1-2 on 12 of them (21 on one),
+        at the same cost; 1e-2 took 18-22 more on two.
     diagonal_damping
         ``D = diag(J^T W J)`` if true, else ``D = I`` (GTSAM's default).
     min_model_fidelity
@@ -80,6 +88,9 @@ class OptimizerConfig:
         ``"spanning_tree"`` (measurements composed from the anchor); see
         :mod:`~lexisg_jax.optim.initialisation`. Gradients are implicit at the
         optimum and do not depend on the start.
+    chordal_rotation_steps
+        Gauss-Newton steps on the rotation-only cost after the chordal relaxation's
+        rotations (``init="chordal"``; 0: the relaxation's rotations as they are).
     """
 
     max_iterations: int = 100
@@ -101,8 +112,10 @@ class OptimizerConfig:
     lambda_max: float = 1e10
     lambda_min: float = 0.0
     diagonal_damping: bool = False
+    chordal_lambda_initial: float | None = 1e-3
     min_model_fidelity: float = 1e-3
     init: str = "odometry"
+    chordal_rotation_steps: int = 1
 
     def __post_init__(self) -> None:
         from ..errors import LexisgError
@@ -131,8 +144,16 @@ class OptimizerConfig:
                 "config.init: expected 'odometry', 'chordal' or 'spanning_tree', got "
                 f"{self.init!r}"
             )
+        if self.chordal_rotation_steps < 0:
+            raise LexisgError("config.chordal_rotation_steps: must be at least 0")
         if self.max_iterations < 1:
             raise LexisgError("config.max_iterations: must be at least 1")
+
+    def initial_lambda(self) -> float:
+        """The damping LM starts with (``chordal_lambda_initial`` from the chordal start)."""
+        if self.init == "chordal" and self.chordal_lambda_initial is not None:
+            return self.chordal_lambda_initial
+        return self.lambda_initial
 
     def for_batch(self, plannable: bool = True) -> "OptimizerConfig":
         """The config stacked graphs are solved with: ``"auto"`` keeps dense solves up

@@ -10,7 +10,13 @@
     1. rotations: minimise ``sum kappa ||R_j - R_i R~_ij||_F^2`` over unconstrained
        3x3 matrices with the anchor's rotation fixed (a linear least-squares problem,
        the same 3x3-block Laplacian-like matrix for the three rows of every ``R``),
-       then project each onto SO(3) by SVD, ``U diag(1, 1, det(U V^T)) V^T``;
+       then project each onto SO(3) by SVD, ``U diag(1, 1, det(U V^T)) V^T``; then
+       (``rotation_steps``, default 1) Gauss-Newton steps on the rotation-only cost
+       ``sum kappa |Log(R~_ij^T R_i^T R_j)|^2``, each kept where it lowers that cost.
+       The relaxation's rotations are biased under large rotation noise; one step
+       moves them most of the way to the rotation-only optimum, and LM from there
+       needs fewer of its (larger) steps: on the smallGrid3D structure with 0.36 and
+       0.5 rad of rotation noise, 5 and 6 LM steps instead of 6 and 11;
     2. Sim(3) only: log-scales by ``sum w (sigma_j - sigma_i - sigma~_ij)^2`` with
        ``w`` the scale information, the anchor's fixed (SE(3): scales kept);
     3. translations: ``sum tau ||t_j - t_i - s_i R_i t~_ij||^2`` with the anchor's fixed.
@@ -95,9 +101,54 @@ def _project_so3(m: jax.Array) -> jax.Array:
     return u @ vt
 
 
-def chordal_params(graph: RoomPoseGraph, mode: str = "sim3", plan=None) -> jax.Array:
+def _rotation_cost_terms(graph: RoomPoseGraph, rot, rz, kappa):
+    """Per edge of the rotation-only cost ``sum kappa |Log(R~^T R_i^T R_j)|^2``: the
+    residual ``r`` ``(E, 3)`` and its inverse right Jacobian ``Jr^-1(r)`` ``(E, 3, 3)``."""
+    ed = graph.edges
+    err = jaxlie.SO3.from_matrix(
+        jnp.swapaxes(rz, -1, -2) @ jnp.swapaxes(rot[ed.i], -1, -2) @ rot[ed.j]
+    )
+    return err.log(), err.jlog().astype(rot.dtype)  # (jaxlie's jlog is float64 under x64)
+
+
+def _refine_rotations(graph: RoomPoseGraph, rot, rz, kappa, plan, steps: int):
+    """``steps`` Gauss-Newton steps on the rotation-only cost from ``rot`` ``(N, 3, 3)``
+    (fixed nodes held), each kept only where it lowers that cost.
+
+    With right increments ``R <- R Exp(d)`` the residual of edge ``(i, j)`` moves by
+    ``Jr^-1(r) (d_j - R_j^T R_i d_i)``; the normal equations have the same 3x3-block
+    structure as the chordal solve."""
+    ed = graph.edges
+    n = rot.shape[0]
+    k = (kappa * ed.valid)[:, None, None]
+    zero = jnp.zeros((1, n, 3), rot.dtype)
+
+    def cost(r):
+        return jnp.sum(k[:, 0, 0] * jnp.sum(r * r, -1))
+
+    for _ in range(steps):
+        r, jb = _rotation_cost_terms(graph, rot, rz, kappa)
+        ja = -jb @ jnp.swapaxes(rot[ed.j], -1, -2) @ rot[ed.i]
+        jat, jbt = jnp.swapaxes(ja, -1, -2), jnp.swapaxes(jb, -1, -2)
+        gi = jnp.einsum("eab,eb->ea", k * jat, r)
+        gj = jnp.einsum("eab,eb->ea", k * jbt, r)
+        lin = jax.ops.segment_sum(gi, ed.i, n) + jax.ops.segment_sum(gj, ed.j, n)
+        d = _solve_blocks(graph, k * jat @ ja, k * jbt @ jb, k * jat @ jb, zero, lin[None],
+                          plan)[0]
+        new = rot @ jaxlie.SO3.exp(d).as_matrix()
+        c_new = cost(_rotation_cost_terms(graph, new, rz, kappa)[0])
+        better = jnp.isfinite(c_new) & (c_new < cost(r))
+        rot = jnp.where(better, new, rot)
+    return rot
+
+
+def chordal_params(
+    graph: RoomPoseGraph, mode: str = "sim3", plan=None, rotation_steps: int = 1
+) -> jax.Array:
     """``(N, 8)`` chordal-relaxation poses (module docstring); ``plan``: a sparse plan
-    of the structure with 3x3 blocks, or ``None`` for dense solves."""
+    of the structure with 3x3 blocks, or ``None`` for dense solves; ``rotation_steps``:
+    Gauss-Newton steps on the rotation-only cost after the projection (0: the plain
+    chordal rotations)."""
     ed = graph.edges
     p = graph.poses.wxyz_xyz_logs
     dt = p.dtype
@@ -120,6 +171,8 @@ def chordal_params(graph: RoomPoseGraph, mode: str = "sim3", plan=None) -> jax.A
     r_new = _project_so3(jnp.transpose(cols, (1, 0, 2)))
     fixed = _fixed(graph)
     r_new = jnp.where(fixed[:, None, None], rot, r_new)
+    if rotation_steps:
+        r_new = _refine_rotations(graph, r_new, rz, kappa, plan, rotation_steps)
 
     # 2. Log-scales (Sim(3)): the scalar Laplacian, solved as its 3x3 Kronecker copy.
     sigma = p[:, 7]
@@ -193,10 +246,13 @@ def spanning_tree_params(graph: RoomPoseGraph, mode: str = "sim3") -> jax.Array:
     return jnp.where((known & graph.node_mask)[:, None], out, p)
 
 
-def initial_params(graph: RoomPoseGraph, init: str, mode: str, plan=None) -> jax.Array:
-    """``(N, 8)`` start of LM for ``init`` (module docstring); padded rows identity."""
+def initial_params(
+    graph: RoomPoseGraph, init: str, mode: str, plan=None, rotation_steps: int = 1
+) -> jax.Array:
+    """``(N, 8)`` start of LM for ``init`` (module docstring); padded rows identity;
+    ``rotation_steps``: see :func:`chordal_params`."""
     if init == "chordal":
-        return chordal_params(graph, mode, plan)
+        return chordal_params(graph, mode, plan, rotation_steps)
     if init == "spanning_tree":
         p = spanning_tree_params(graph, mode)
         if mode == "se3":  # scales are held in SE(3) mode

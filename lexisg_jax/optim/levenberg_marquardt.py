@@ -82,7 +82,7 @@ def _fresh_state(cost, system: BlockSystem, cfg: OptimizerConfig, dt, ready: boo
     return LMState(
         cost=cost,
         system=system,
-        lam=jnp.asarray(cfg.lambda_initial, dt),
+        lam=jnp.asarray(cfg.initial_lambda(), dt),
         done=(nonfinite | conv) & ready,
         status=status.astype(jnp.int32),
         steps=jnp.asarray(0, jnp.int32),
@@ -285,7 +285,7 @@ def run_lm(
         # A batch plan means a vmap too (and under vmap the cond would broadcast it).
         linearise_in_first_step=not (vmapped or isinstance(plan, BatchPlan)),
     )
-    y0 = initial_params(graph, config.init, config.mode, init_plan)
+    y0 = initial_params(graph, config.init, config.mode, init_plan, config.chordal_rotation_steps)
     nb = 6 if config.mode == "se3" else 7
     sol = optx.least_squares(
         lambda y, a: edge_residuals(y, a[0], nb),
