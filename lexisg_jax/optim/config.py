@@ -77,7 +77,8 @@ class OptimizerConfig:
         rejected, one wasted solve each while ``lambda`` climbs by ``lambda_factor``.
         On the 36 hard graphs of ``benchmarks/pose_graph_global.py --quick``, 1e-3
         never took more LM steps than 1e-5 and saved 1-2 on 12 of them (21 on one),
-        at the same cost; 1e-2 took 18-22 more on two.
+        at the same cost or lower (plain chordal rotations); 1e-2 swung both ways (18 and 22
+        more steps than 1e-3 on two graphs, 28 fewer on one).
     diagonal_damping
         ``D = diag(J^T W J)`` if true, else ``D = I`` (GTSAM's default).
     min_model_fidelity
