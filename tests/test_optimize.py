@@ -202,6 +202,27 @@ def _replace_pose(g, k, params):
     return jdc.replace(g, poses=Sim3(jnp.asarray(p)))
 
 
+def test_connectivity_is_checked_once_per_structure_and_again_for_a_new_one(monkeypatch):
+    from lexisg_jax.optim import checks
+
+    g = _graph(6, 0).graph
+    checks.check_optimizable(g)  # these arrays pass: remembered by identity
+    calls = []
+    real = checks.connected_components
+    monkeypatch.setattr(checks, "connected_components",
+                        lambda *a, **k: calls.append(1) or real(*a, **k))
+    checks.check_optimizable(g)
+    checks.check_optimizable(jdc.replace(g, poses=Sim3(g.poses.wxyz_xyz_logs + 0.0)))
+    assert calls == []  # same structure arrays: not checked again
+    # A new validity array that cuts the walk after its first node is checked, and refused.
+    valid = onp.asarray(g.edges.valid) & ~((onp.asarray(g.edges.i) == 0)
+                                           | (onp.asarray(g.edges.j) == 0))
+    cut = jdc.replace(g, edges=jdc.replace(g.edges, valid=jnp.asarray(valid)))
+    with pytest.raises(LexisgError, match="not connected to the anchor"):
+        checks.check_optimizable(cut)
+    assert calls == [1]
+
+
 def test_bad_graphs_raise_before_solving():
     g = _graph(6, 0).graph
     ident = onp.eye(7)
