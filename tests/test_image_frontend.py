@@ -332,3 +332,16 @@ def test_densified_frames_are_the_registered_ends_and_spread_between():
     few = np.zeros(24, bool)
     few[[5, 9, 11]] = True
     assert np.array_equal(_densify_targets(24, 4, 1, few), few)  # every registered frame
+
+
+def test_sfm_returns_every_frames_descriptors_beside_its_keypoints():
+    """Every frame's descriptors come back from COLMAP's database, one row per keypoint
+    (keyframe registration matches new frames against them)."""
+    from models.image.sfm import run_sfm
+
+    poses = [_rot_y(a) for a in (0.0, 4.0, 8.0, 12.0)]
+    rgb, cam = _room_renders(poses)
+    res = run_sfm((rgb * 255).astype(np.uint8) if rgb.dtype != np.uint8 else rgb,
+                  camera_matrix(rgb.shape[2], rgb.shape[1], (cam.fx, cam.fy, cam.cx, cam.cy)))
+    assert all(len(k) > 50 for k in res.keypoints)
+    assert [d.shape for d in res.descriptors] == [(len(k), 128) for k in res.keypoints]

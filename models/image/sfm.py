@@ -182,7 +182,7 @@ def _read_features(db_path: pathlib.Path, index: Dict[int, int], f: int):
             kps[k] = db.read_keypoints(iid)[:, :2].astype(np.float64) - 0.5
             d = db.read_descriptors(iid)
             arr = np.asarray(getattr(d, "data", d), np.float32)
-        descs[k] = arr.reshape(len(kps[k]), -1) if len(kps[k]) else np.zeros((0, 128), np.float32)
+            descs[k] = arr.reshape(len(kps[k]), -1) if len(kps[k]) else np.zeros((0, 128), np.float32)
         return kps, descs
     finally:
         db.close()
