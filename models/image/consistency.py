@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 
 from .keyframes import _sift_settings
-from .motion import fit_rotation
+from .motion import fit_rotation, rotation_angle_deg
 from .pairs import match_descriptors, sift_features
 from .sfm import SfmOptions, SfmResult
 
@@ -80,10 +80,6 @@ def _step_direction(K: np.ndarray, xa: np.ndarray, xb: np.ndarray, min_inliers: 
     return c / np.linalg.norm(c)
 
 
-def _angle_deg(R: np.ndarray) -> float:
-    return float(np.degrees(np.linalg.norm(cv2.Rodrigues(np.asarray(R, np.float64))[0])))
-
-
 def consistent_part(res: SfmResult, matches: Matches, K: np.ndarray,
                     options: ConsistencyOptions = ConsistencyOptions()) -> Tuple[SfmResult, List[str]]:
     """``res`` reduced to its largest supported part, and a note per cut link.
@@ -113,7 +109,7 @@ def consistent_part(res: SfmResult, matches: Matches, K: np.ndarray,
         R_fit, resid = fit_rotation(K, xa, xb)  # rays of a -> rays of b
         Ta, Tb = res.cam_to_world[a], res.cam_to_world[b]
         R_model = Tb[:3, :3].T @ Ta[:3, :3]
-        err = _angle_deg(R_model @ R_fit.T)
+        err = rotation_angle_deg(R_model @ R_fit.T)
         if err > options.max_turn_error_deg:
             cuts.append(b)
             notes.append(f"frames {a} and {b}: the model turns them {err:.0f} degrees away from what "

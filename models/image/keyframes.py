@@ -41,7 +41,7 @@ from typing import Dict, List, Optional, Tuple
 import cv2
 import numpy as np
 
-from .motion import fit_rotation
+from .motion import fit_rotation, rotation_angle_deg
 from .pairs import match_descriptors, sift_features
 from .sfm import SfmOptions, SfmResult, epipolar_support, run_sfm, timed
 
@@ -149,7 +149,7 @@ def consecutive_turns(matches, K: np.ndarray, num_frames: int, min_matches: int)
     for (a, b), (xa, xb) in matches.items():
         if b == a + 1 and len(xa) >= min_matches:
             R, _ = fit_rotation(K, xa, xb)
-            out[a] = np.degrees(np.linalg.norm(cv2.Rodrigues(R)[0]))
+            out[a] = rotation_angle_deg(R)
     return out
 
 
@@ -209,9 +209,7 @@ def run_keyframe_sfm(images: np.ndarray, K: np.ndarray, sfm: SfmOptions = SfmOpt
     f, h, w, _ = images.shape
     counts = {"keyframes": 0, "pnp": 0, "rotation": 0, "fallback": 0}
     if not uses_keyframes(f, options):
-        res = run_sfm(images, K, sfm, seconds)
-        counts["keyframes"] = int(res.registered.sum())
-        return res, counts
+        return _every_frame(images, K, sfm, counts, seconds, fallback=False)
     turns = None
     if options.max_turn_deg is not None:
         if consecutive is None:
@@ -219,12 +217,10 @@ def run_keyframe_sfm(images: np.ndarray, K: np.ndarray, sfm: SfmOptions = SfmOpt
         turns = consecutive_turns(consecutive, K, f, sfm.min_inliers)
     kf = keyframe_indices(f, options.step, turns, options.max_turn_deg)
     if len(kf) == f:  # every frame is a keyframe: plain SfM
-        res = run_sfm(images, K, sfm, seconds)
-        counts["keyframes"] = int(res.registered.sum())
-        return res, counts
+        return _every_frame(images, K, sfm, counts, seconds, fallback=False)
     res_k = run_sfm(images[kf], K, sfm, seconds)
     if res_k.registered.sum() < 3:
-        return _fallback(images, K, sfm, counts, seconds)
+        return _every_frame(images, K, sfm, counts, seconds)
     res = _lift(res_k, kf, f)
     counts["keyframes"] = int(res.registered.sum())
     Kr = res.K
@@ -293,7 +289,7 @@ def run_keyframe_sfm(images: np.ndarray, K: np.ndarray, sfm: SfmOptions = SfmOpt
     with timed(seconds, "pnp"):
         _rotation_bridge(res, Kr, options, sfm.min_inliers, counts)
     if res.registered.sum() < options.fallback_share * f:
-        return _fallback(images, K, sfm, counts, seconds)
+        return _every_frame(images, K, sfm, counts, seconds)
     res = dataclasses.replace(res, obs_frame=np.concatenate(obs_f), obs_point=np.concatenate(obs_p),
                               obs_xy=np.concatenate(obs_xy), obs_kp=np.concatenate(obs_kp))
     res.support = epipolar_support(res)
@@ -355,10 +351,11 @@ def _triangulate_new(res: SfmResult, kp2pt: Dict[int, np.ndarray], j: int, k: in
             np.r_[xa, xb], np.r_[m[:, 0], m[:, 1]].astype(np.int64))
 
 
-def _fallback(images: np.ndarray, K: np.ndarray, sfm: SfmOptions, counts: Dict[str, int],
-              seconds: Optional[Dict[str, float]]):
+def _every_frame(images: np.ndarray, K: np.ndarray, sfm: SfmOptions, counts: Dict[str, int],
+                 seconds: Optional[Dict[str, float]], fallback: bool = True):
+    """SfM on every frame (``fallback``: after the keyframe path failed)."""
     res = run_sfm(images, K, sfm, seconds)
-    counts.update(keyframes=int(res.registered.sum()), pnp=0, rotation=0, fallback=1)
+    counts.update(keyframes=int(res.registered.sum()), pnp=0, rotation=0, fallback=int(fallback))
     return res, counts
 
 

@@ -15,7 +15,7 @@ from typing import Dict, Tuple
 import cv2
 import numpy as np
 
-__all__ = ["MotionCheck", "check_rotation_only", "fit_rotation"]
+__all__ = ["MotionCheck", "check_rotation_only", "fit_rotation", "rotation_angle_deg"]
 
 Matches = Dict[Tuple[int, int], Tuple[np.ndarray, np.ndarray]]
 
@@ -32,6 +32,11 @@ class MotionCheck:
     """``(F, 3, 3)`` camera-to-first-frame rotations; NaN for frames not connected."""
     parallax_px: float
     """Largest per-pair median residual of the rotation-only model, pixels."""
+
+
+def rotation_angle_deg(R: np.ndarray) -> float:
+    """Angle of the rotation matrix ``R``, degrees."""
+    return float(np.degrees(np.linalg.norm(cv2.Rodrigues(np.asarray(R, np.float64))[0])))
 
 
 def fit_rotation(K: np.ndarray, xa: np.ndarray, xb: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
@@ -85,6 +90,6 @@ def check_rotation_only(matches: Matches, K: np.ndarray, num_frames: int,
                 rots[i] = rots[j] @ R
                 frontier.append(i)
     known = ~np.isnan(rots).any(axis=(1, 2))
-    angles = [np.degrees(np.linalg.norm(cv2.Rodrigues(r)[0])) for r in rots[known]]
+    angles = [rotation_angle_deg(r) for r in rots[known]]
     kind = "still" if max(angles) < still_deg else "rotation"
     return MotionCheck(True, kind, rots, worst)

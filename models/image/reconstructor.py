@@ -252,9 +252,10 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
     cut_notes: list = []
     if config.consistency.enabled and res.registered.sum() >= 2:
         links = frame_matches(rgb, res.registered, sfm_options, config.keyframes.ratio, consecutive)
-        res, cut_notes = consistent_part(res, links, res.K, config.consistency)
+        res, cuts = consistent_part(res, links, res.K, config.consistency)
+        cut_notes = [f"model cut: {note}" for note in cuts]
         for note in cut_notes:
-            warnings.warn(f"model cut: {note}", ImageFrontendWarning, stacklevel=2)
+            warnings.warn(note, ImageFrontendWarning, stacklevel=2)
     seconds["sfm"] = time.perf_counter() - t0
     nreg = int(res.registered.sum())
     need = min(f, max(config.min_registered, int(np.ceil(config.min_registered_share * f))))
@@ -264,7 +265,7 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
     if nreg < need:
         reason = (f"too few registered frames: {nreg} of {f} (need {need})"
                   + (f"; {res.reason}" if res.reason else "")
-                  + "".join(f"; model cut: {note}" for note in cut_notes))
+                  + "".join(f"; {note}" for note in cut_notes))
         if config.on_failure == "raise":
             raise ImageFrontendError(reason)
         nan = np.full((f, 4, 4), np.nan)
@@ -309,7 +310,7 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
         dp, dc, dfr, dconf = _dense_points(small, T, _scaled_K(res.K, step), d_s_small, c_s_small, sparse_small)
         pts, colors = np.concatenate([pts, dp]), np.concatenate([colors.reshape(-1, 3), dc])
         pframe, pconf = np.concatenate([pframe, dfr]), np.concatenate([pconf, dconf])
-    notes = [f"model cut: {note}" for note in cut_notes]
+    notes = list(cut_notes)
     if nreg < f:
         missing = np.flatnonzero(~res.registered).tolist()
         notes.append(f"{f - nreg} of {f} frames did not register (batch indices {missing})")
