@@ -91,7 +91,6 @@ _SOLVERS = {
     for batched in (False, True)
     for emitters, options in _EMITTER_OPTIONS.items()
 }
-_solve_one, _solve_batch = _SOLVERS[False, "fusion"], _SOLVERS[True, "fusion"]
 
 
 def _structure_key(graph: RoomPoseGraph, block: int) -> bytes:
@@ -184,7 +183,8 @@ def _validate(graph: RoomPoseGraph) -> None:
     """Host-side checks of an untraced graph (every graph of a stack)."""
     if _is_batched(graph):
         for k in range(graph.poses.wxyz_xyz_logs.shape[0]):
-            check_optimizable(jax.tree_util.tree_map(lambda x: x[k], graph))
+            # slices are new arrays every call: checked, not remembered
+            check_optimizable(jax.tree_util.tree_map(lambda x: x[k], graph), remember=False)
     else:
         check_optimizable(graph)
 

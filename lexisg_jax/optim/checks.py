@@ -20,7 +20,7 @@ def structure_arrays(graph: RoomPoseGraph) -> tuple:
     return (graph.edges.i, graph.edges.j, graph.edges.valid, graph.node_mask, graph.anchor)
 
 
-def check_optimizable(graph: RoomPoseGraph) -> None:
+def check_optimizable(graph: RoomPoseGraph, remember: bool = True) -> None:
     """Raise :class:`LexisgError` unless ``graph`` (one, un-stacked) can be solved.
 
     On top of :func:`lexisg_jax.validation.validate_room_graph` (shapes, finite
@@ -30,6 +30,9 @@ def check_optimizable(graph: RoomPoseGraph) -> None:
     component would be unconstrained.
     """
     validate_room_graph(graph)
+    if not remember:  # ``remember=False``: arrays made for this call only (slices of a stack)
+        _check_connected(graph)
+        return
     structure = structure_arrays(graph)
     if _CONNECTED.get("connected", structure):
         return  # these very arrays passed the structure checks below already

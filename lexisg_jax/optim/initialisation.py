@@ -101,7 +101,7 @@ def _project_so3(m: jax.Array) -> jax.Array:
     return u @ vt
 
 
-def _rotation_cost_terms(graph: RoomPoseGraph, rot, rz, kappa):
+def _rotation_cost_terms(graph: RoomPoseGraph, rot, rz):
     """Per edge of the rotation-only cost ``sum kappa |Log(R~^T R_i^T R_j)|^2``: the
     residual ``r`` ``(E, 3)`` and its inverse right Jacobian ``Jr^-1(r)`` ``(E, 3, 3)``."""
     ed = graph.edges
@@ -120,14 +120,15 @@ def _refine_rotations(graph: RoomPoseGraph, rot, rz, kappa, plan, steps: int):
     structure as the chordal solve."""
     ed = graph.edges
     n = rot.shape[0]
-    k = (kappa * ed.valid)[:, None, None]
+    w = kappa * ed.valid
+    k = w[:, None, None]
     zero = jnp.zeros((1, n, 3), rot.dtype)
 
     def cost(r):
-        return jnp.sum(k[:, 0, 0] * jnp.sum(r * r, -1))
+        return jnp.sum(w * jnp.sum(r * r, -1))
 
     for _ in range(steps):
-        r, jb = _rotation_cost_terms(graph, rot, rz, kappa)
+        r, jb = _rotation_cost_terms(graph, rot, rz)
         ja = -jb @ jnp.swapaxes(rot[ed.j], -1, -2) @ rot[ed.i]
         jat, jbt = jnp.swapaxes(ja, -1, -2), jnp.swapaxes(jb, -1, -2)
         gi = jnp.einsum("eab,eb->ea", k * jat, r)
@@ -136,7 +137,7 @@ def _refine_rotations(graph: RoomPoseGraph, rot, rz, kappa, plan, steps: int):
         d = _solve_blocks(graph, k * jat @ ja, k * jbt @ jb, k * jat @ jb, zero, lin[None],
                           plan)[0]
         new = rot @ jaxlie.SO3.exp(d).as_matrix()
-        c_new = cost(_rotation_cost_terms(graph, new, rz, kappa)[0])
+        c_new = cost(_rotation_cost_terms(graph, new, rz)[0])
         better = jnp.isfinite(c_new) & (c_new < cost(r))
         rot = jnp.where(better, new, rot)
     return rot
