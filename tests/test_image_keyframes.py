@@ -8,8 +8,8 @@ import pytest
 pytest.importorskip("pycolmap", reason="the image front-end needs the 'image' extra (pycolmap)")
 
 from models.image.keyframes import (KeyframeOptions, _pnp, _rotation_bridge, _triangulate_new,  # noqa: E402
-                                    consecutive_turns, keyframe_indices)
-from models.image.sfm import SfmResult  # noqa: E402
+                                    consecutive_turns, keyframe_indices, register_remaining)
+from models.image.sfm import SfmOptions, SfmResult  # noqa: E402
 
 K = np.array([[160.0, 0, 159.5], [0, 160.0, 119.5], [0, 0, 1]])
 
@@ -85,6 +85,58 @@ def test_a_camera_that_moved_gets_no_rotation_only_pose():
     _rotation_bridge(res, K, KeyframeOptions(), 15, counts)
     assert not res.registered[1] and counts["rotation"] == 0
     assert np.isnan(res.cam_to_world[1]).all()
+
+
+
+def test_a_turn_with_a_tenth_of_wrong_matches_still_gets_its_rotation_only_pose():
+    res, T1 = _two_frames(np.zeros(3))
+    n = len(res.keypoints[1])
+    bad = np.random.default_rng(6).choice(n, n // 8, replace=False)  # 12 % wrong matches
+    res.keypoints[1][bad] = np.random.default_rng(7).uniform([0, 0], [320, 240], (len(bad), 2))
+    counts = {"rotation": 0}
+    _rotation_bridge(res, K, KeyframeOptions(), 15, counts)
+    assert res.registered[1] and counts["rotation"] == 1
+    np.testing.assert_allclose(res.cam_to_world[1], T1, atol=3e-3)
+    # the same share of wrong matches does not let a camera that moved through
+    moved, _ = _two_frames(np.array([0.25, 0.0, 0.0]))
+    m = len(moved.keypoints[1])
+    wrong = np.random.default_rng(6).choice(m, m // 8, replace=False)
+    moved.keypoints[1][wrong] = np.random.default_rng(7).uniform([0, 0], [320, 240], (len(wrong), 2))
+    _rotation_bridge(moved, K, KeyframeOptions(), 15, counts)
+    assert not moved.registered[1]
+
+
+def test_frames_dropped_around_a_kept_part_register_again_outwards_by_their_turns():
+    """A camera turning on the spot: frame 3 is registered, the others get chained turns."""
+    rng = np.random.default_rng(8)
+    d = rng.normal(size=(3000, 3))
+    X = d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(3, 6, (3000, 1))  # all around
+    desc = rng.normal(size=(len(X), 128)).astype(np.float32)
+    poses, kps, descs = [], [], []
+    for k in range(7):
+        T = np.eye(4)
+        T[:3, :3] = _rot_y(18.0 * k)
+        z = (X - T[:3, 3]) @ T[:3, 2]
+        uv = _project(X, T)
+        vis = np.flatnonzero((z > 0.5) & (uv >= 0).all(1) & (uv < [320, 240]).all(1))[:400]
+        poses.append(T)
+        kps.append(uv[vis] + rng.normal(0, 0.3, (len(vis), 2)))
+        descs.append(desc[vis])
+    reg = np.zeros(7, bool)
+    reg[3] = True
+    start = np.full((7, 4, 4), np.nan)
+    start[3] = poses[3]
+    res = SfmResult(registered=reg, cam_to_world=start, K=K, points=np.zeros((0, 3)), colors=np.zeros((0, 3)),
+                    point_error=np.zeros(0), obs_frame=np.zeros(0, np.int64), obs_point=np.zeros(0, np.int64),
+                    obs_xy=np.zeros((0, 2)), matches={}, obs_kp=np.zeros(0, np.int64), keypoints=kps,
+                    descriptors=descs)
+    counts = {"pnp": 0, "rotation": 0}
+    out = register_remaining(res, np.zeros((7, 240, 320, 3), np.uint8), SfmOptions(), KeyframeOptions(), counts,
+                             rotation_first=True)
+    assert out.registered.all() and counts == {"pnp": 0, "rotation": 6}
+    for k in range(7):
+        np.testing.assert_allclose(out.cam_to_world[k], poses[k], atol=5e-3)
+    assert reg.sum() == 1 and np.isnan(res.cam_to_world[0]).all()  # the input is left as it was
 
 
 def _texture(h: int = 240, w: int = 320, seed: int = 0) -> np.ndarray:

@@ -45,7 +45,8 @@ from .motion import fit_rotation, rotation_angle_deg
 from .pairs import match_descriptors, sift_features
 from .sfm import SfmOptions, SfmResult, epipolar_support, run_sfm, timed
 
-__all__ = ["KeyframeOptions", "consecutive_matches", "consecutive_turns", "keyframe_indices", "run_keyframe_sfm", "uses_keyframes"]
+__all__ = ["KeyframeOptions", "consecutive_matches", "consecutive_turns", "keyframe_indices", "register_remaining",
+           "run_keyframe_sfm", "uses_keyframes"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,6 +70,11 @@ class KeyframeOptions:
     """Largest 90th-percentile residual of that model (a sideways step of a few
     centimetres passes, one of 25 cm at 3-6 m does not: with 0.4 px keypoint noise at
     f = 160 px its residuals are 1.5 px median, 3.1 px at the 90th percentile)."""
+    rotation_inlier_px: float = 4.0
+    rotation_share: float = 0.7
+    """The residual tests above are over the matches within ``rotation_inlier_px`` (raw
+    SIFT matches of a pure turn are 5-15 % wrong, which alone puts the 90th percentile of
+    all of them above 2 px), and at least this share of the matches must be among them."""
     rotation_reach: int = 2
     """Rotation-only poses come from registered frames at most this many frames away."""
     max_turn_deg: Optional[float] = 12.0
@@ -223,6 +229,27 @@ def run_keyframe_sfm(images: np.ndarray, K: np.ndarray, sfm: SfmOptions = SfmOpt
         return _every_frame(images, K, sfm, counts, seconds)
     res = _lift(res_k, kf, f)
     counts["keyframes"] = int(res.registered.sum())
+    res = register_remaining(res, images, sfm, options, counts, seconds)
+    if res.registered.sum() < options.fallback_share * f:
+        return _every_frame(images, K, sfm, counts, seconds)
+    res.support = epipolar_support(res)
+    return res, counts
+
+
+def register_remaining(res: SfmResult, images: np.ndarray, sfm: SfmOptions, options: KeyframeOptions,
+                       counts: Dict[str, int], seconds: Optional[Dict[str, float]] = None,
+                       rotation_first: bool = False) -> SfmResult:
+    """``res`` with its unregistered frames registered where they can be: by PnP against
+    the model's points (which grow by each new frame's triangulations), then by a checked
+    pure rotation from an adjacent registered frame (steps 1-3 of the module docstring).
+    Frames without SIFT features get them here. ``counts`` gains ``pnp`` and ``rotation``.
+    ``rotation_first``: try the pure rotation before PnP (for frames a consistency cut
+    dropped, where PnP against a few points of a repeated texture is the likelier error),
+    growing outwards from the registered frames."""
+    f, h, w, _ = images.shape
+    res = dataclasses.replace(res, registered=res.registered.copy(), cam_to_world=res.cam_to_world.copy(),
+                              matches=dict(res.matches), keypoints=list(res.keypoints),
+                              descriptors=list(res.descriptors))
     Kr = res.K
     feats, octave = _sift_settings((h, w), sfm)
     # keypoint -> point row, per frame with a model
@@ -236,12 +263,23 @@ def run_keyframe_sfm(images: np.ndarray, K: np.ndarray, sfm: SfmOptions = SfmOpt
     pending = [j for j in range(f) if not res.registered[j]]
     with timed(seconds, "features"):
         for j in pending:
-            grey = cv2.cvtColor(images[j], cv2.COLOR_RGB2GRAY)
-            res.keypoints[j], res.descriptors[j] = sift_features(grey, feats, octave)
-    for sweep in (pending, pending[::-1]):
+            if res.keypoints[j] is None or len(res.keypoints[j]) == 0:
+                grey = cv2.cvtColor(images[j], cv2.COLOR_RGB2GRAY)
+                res.keypoints[j], res.descriptors[j] = sift_features(grey, feats, octave)
+    sweeps = [pending, pending[::-1]]
+    if rotation_first and res.registered.any():  # outwards from the registered part first
+        reg = np.flatnonzero(res.registered)
+        sweeps.insert(0, [j for j in pending if j < reg[0]][::-1] + [j for j in pending if j > reg[-1]])
+    for sweep in sweeps:
         for j in sweep:
             if res.registered[j]:
                 continue
+            if rotation_first:
+                T = _rotation_pose(res, j, Kr, options, sfm.min_inliers)
+                if T is not None:
+                    res.registered[j], res.cam_to_world[j] = True, T
+                    counts["rotation"] += 1
+                    continue
             near = sorted(kp2pt, key=lambda k: (abs(k - j), k))[:options.neighbours]
             xy_j = res.keypoints[j]
             rows, seen, found = [], set(), {}
@@ -288,12 +326,8 @@ def run_keyframe_sfm(images: np.ndarray, K: np.ndarray, sfm: SfmOptions = SfmOpt
                             acc.append(part)
     with timed(seconds, "pnp"):
         _rotation_bridge(res, Kr, options, sfm.min_inliers, counts)
-    if res.registered.sum() < options.fallback_share * f:
-        return _every_frame(images, K, sfm, counts, seconds)
-    res = dataclasses.replace(res, obs_frame=np.concatenate(obs_f), obs_point=np.concatenate(obs_p),
-                              obs_xy=np.concatenate(obs_xy), obs_kp=np.concatenate(obs_kp))
-    res.support = epipolar_support(res)
-    return res, counts
+    return dataclasses.replace(res, obs_frame=np.concatenate(obs_f), obs_point=np.concatenate(obs_p),
+                               obs_xy=np.concatenate(obs_xy), obs_kp=np.concatenate(obs_kp))
 
 
 def _triangulate_new(res: SfmResult, kp2pt: Dict[int, np.ndarray], j: int, k: int, m: np.ndarray,
@@ -359,31 +393,40 @@ def _every_frame(images: np.ndarray, K: np.ndarray, sfm: SfmOptions, counts: Dic
     return res, counts
 
 
+def _rotation_pose(res: SfmResult, j: int, K: np.ndarray, options: KeyframeOptions,
+                   min_matches: int) -> Optional[np.ndarray]:
+    """Frame ``j``'s pose from the nearest registered frame within ``rotation_reach`` whose
+    matches with it fit a pure rotation (residual test of :class:`KeyframeOptions`), or None."""
+    f = len(res.registered)
+    if res.keypoints[j] is None or len(res.keypoints[j]) == 0:
+        return None
+    for d in range(1, options.rotation_reach + 1):
+        for n in (j - d, j + d):
+            if not (0 <= n < f and res.registered[n]) or res.keypoints[n].size == 0:
+                continue
+            m = match_descriptors(res.descriptors[n], res.descriptors[j], options.ratio)
+            if len(m) < min_matches:
+                continue
+            R, resid = fit_rotation(K, res.keypoints[n][m[:, 0]], res.keypoints[j][m[:, 1]])
+            inl = resid[resid < options.rotation_inlier_px]  # raw matches: a few are wrong
+            if (len(inl) < options.rotation_share * len(resid) or np.median(inl) > options.rotation_px
+                    or np.percentile(inl, 90) > options.rotation_p90_px):
+                continue
+            T = res.cam_to_world[n].copy()
+            T[:3, :3] = T[:3, :3] @ R.T  # R maps rays of n to rays of j
+            return T
+    return None
+
+
 def _rotation_bridge(res: SfmResult, K: np.ndarray, options: KeyframeOptions, min_matches: int,
                      counts: Dict[str, int]) -> None:
     """Rotation-only poses for unregistered frames next to registered ones (in place)."""
-    f = len(res.registered)
     changed = True
     while changed:
         changed = False
         for j in np.flatnonzero(~res.registered):
-            for d in range(1, options.rotation_reach + 1):
-                done = False
-                for n in (j - d, j + d):
-                    if not (0 <= n < f and res.registered[n]) or res.keypoints[n].size == 0:
-                        continue
-                    m = match_descriptors(res.descriptors[n], res.descriptors[j], options.ratio)
-                    if len(m) < min_matches:
-                        continue
-                    R, resid = fit_rotation(K, res.keypoints[n][m[:, 0]], res.keypoints[j][m[:, 1]])
-                    if (np.median(resid) > options.rotation_px
-                            or np.percentile(resid, 90) > options.rotation_p90_px):
-                        continue
-                    T = res.cam_to_world[n].copy()
-                    T[:3, :3] = T[:3, :3] @ R.T  # R maps rays of n to rays of j
-                    res.registered[j], res.cam_to_world[j] = True, T
-                    counts["rotation"] += 1
-                    changed = done = True
-                    break
-                if done:
-                    break
+            T = _rotation_pose(res, int(j), K, options, min_matches)
+            if T is not None:
+                res.registered[j], res.cam_to_world[j] = True, T
+                counts["rotation"] += 1
+                changed = True

@@ -45,7 +45,7 @@ from lexisg_jax.sim3 import Sim3
 
 from .consistency import ConsistencyOptions, consistent_part, frame_matches
 from .densify import SweepOptions
-from .keyframes import KeyframeOptions, consecutive_matches, run_keyframe_sfm, uses_keyframes
+from .keyframes import KeyframeOptions, consecutive_matches, register_remaining, run_keyframe_sfm, uses_keyframes
 from .motion import check_rotation_only
 from .pairs import DepthCache, PairOptions, estimate_pairs
 from .sfm import SfmOptions, SfmResult, camera_matrix
@@ -253,6 +253,15 @@ def reconstruct_room(images: jax.Array, frame_ids: jax.Array,
     if config.consistency.enabled and res.registered.sum() >= 2:
         links = frame_matches(rgb, res.registered, sfm_options, config.keyframes.ratio, consecutive)
         res, cuts = consistent_part(res, links, res.K, config.consistency)
+        if cuts and res.keypoints is not None:
+            # The frames the cut dropped, registered again against the part kept (PnP
+            # against its points, or a checked pure rotation), then checked once more.
+            res = register_remaining(res, rgb, sfm_options, config.keyframes, counts, seconds,
+                                     rotation_first=True)
+            links = frame_matches(rgb, res.registered, sfm_options, config.keyframes.ratio,
+                                  {**links, **(consecutive or {})})
+            res, more = consistent_part(res, links, res.K, config.consistency)
+            cuts = cuts + more
         cut_notes = [f"model cut: {note}" for note in cuts]
         for note in cut_notes:
             warnings.warn(note, ImageFrontendWarning, stacklevel=2)
