@@ -8,7 +8,8 @@ import pytest
 pytest.importorskip("pycolmap", reason="the image front-end needs the 'image' extra (pycolmap)")
 
 from models.image.keyframes import (KeyframeOptions, _pnp, _rotation_bridge, _triangulate_new,  # noqa: E402
-                                    consecutive_turns, keyframe_indices, register_remaining)
+                                    _turn_agrees, _two_view_pose, consecutive_turns, keyframe_indices,
+                                    register_remaining)
 from models.image.sfm import SfmOptions, SfmResult  # noqa: E402
 
 K = np.array([[160.0, 0, 159.5], [0, 160.0, 119.5], [0, 0, 1]])
@@ -137,6 +138,56 @@ def test_frames_dropped_around_a_kept_part_register_again_outwards_by_their_turn
     for k in range(7):
         np.testing.assert_allclose(out.cam_to_world[k], poses[k], atol=5e-3)
     assert reg.sum() == 1 and np.isnan(res.cam_to_world[0]).all()  # the input is left as it was
+
+
+
+def _stepped_pair(step, turn_deg: float, with_points: int):
+    """Frame 0 registered at the origin with ``with_points`` model points among its
+    keypoints; frame 1 moved by ``step`` and turned ``turn_deg``; shared descriptors."""
+    X = _scene(500, seed=9)
+    T1 = np.eye(4)
+    T1[:3, :3] = _rot_y(turn_deg)
+    T1[:3, 3] = step
+    uv0, uv1 = _project(X, np.eye(4)), _project(X, T1)
+    ok = (uv0 >= 0).all(1) & (uv0 < [320, 240]).all(1) & (uv1 >= 0).all(1) & (uv1 < [320, 240]).all(1)
+    X, uv0, uv1 = X[ok], uv0[ok], uv1[ok] + np.random.default_rng(10).normal(0, 0.3, (ok.sum(), 2))
+    desc = np.random.default_rng(11).normal(size=(len(X), 128)).astype(np.float32)
+    kp2pt = {0: np.full(len(X), -1, np.int64)}
+    kp2pt[0][:with_points] = np.arange(with_points)
+    res = SfmResult(registered=np.array([True, False]), cam_to_world=np.stack([np.eye(4), np.full((4, 4), np.nan)]),
+                    K=K, points=X[:with_points], colors=np.zeros((with_points, 3)), point_error=np.zeros(with_points),
+                    obs_frame=np.zeros(0, np.int64), obs_point=np.zeros(0, np.int64), obs_xy=np.zeros((0, 2)),
+                    matches={}, keypoints=[uv0, uv1], descriptors=[desc, desc.copy()])
+    m = np.c_[np.arange(len(X)), np.arange(len(X))]  # (kp of frame 1, kp of frame 0)
+    return res, T1, kp2pt, m
+
+
+def test_a_frame_with_too_few_model_points_for_pnp_registers_by_its_essential_matrix_scaled_by_them():
+    res, T1, kp2pt, m = _stepped_pair([0.5, 0.03, 0.15], 6.0, with_points=10)
+    opts = KeyframeOptions()
+    assert _pnp(res.points, res.keypoints[1][:10], K, opts, 15) is None  # 10 points: PnP refuses
+    got = _two_view_pose(res, 1, {0: m}, kp2pt, K, opts, 15)
+    assert got is not None
+    T, rows = got
+    np.testing.assert_allclose(T[:3, 3], T1[:3, 3], atol=0.02)
+    np.testing.assert_allclose(T[:3, :3], T1[:3, :3], atol=5e-3)
+    assert len(rows) >= 8 and set(rows[:, 2]) == {0}
+    # a camera that only turned has no step direction to scale: no two-view pose
+    turned, _, kp2pt_t, m_t = _stepped_pair([0.0, 0.0, 0.0], 6.0, with_points=10)
+    assert _two_view_pose(turned, 1, {0: m_t}, kp2pt_t, K, opts, 15) is None
+    # and none from a frame that is not adjacent
+    assert _two_view_pose(res, 1, {4: m}, {4: kp2pt[0]}, K, opts, 15) is None
+
+
+def test_a_pose_turned_away_from_what_the_neighbours_matches_show_is_refused():
+    res, T1, _, _ = _stepped_pair([0.5, 0.03, 0.15], 6.0, with_points=10)
+    opts = KeyframeOptions()
+    assert _turn_agrees(res, 1, T1, K, opts, 15)
+    flipped = T1.copy()
+    flipped[:3, :3] = _rot_y(180.0) @ T1[:3, :3]
+    assert not _turn_agrees(res, 1, flipped, K, opts, 15)
+    res.registered[0] = False  # no registered neighbour: nothing to test against
+    assert _turn_agrees(res, 1, flipped, K, opts, 15)
 
 
 def _texture(h: int = 240, w: int = 320, seed: int = 0) -> np.ndarray:

@@ -17,14 +17,23 @@ frame is then registered against the triangulated points:
    frames are matched with. Its matches with those frames that have no point yet are
    triangulated (both rays in front, reprojection within ``reprojection_px``, rays
    meeting at ``min_triangulation_deg`` or more), so the model grows into the parts of
-   the room the keyframes did not see and the next frames register against them;
-3. a frame that PnP cannot register but that matches an adjacent registered frame
+   the room the keyframes did not see and the next frames register against them.
+   A PnP pose that turns the frame more than ``max_turn_error_deg`` away from the turn
+   its matches with an adjacent registered frame fit is refused (a repeated texture on
+   the far wall can explain the 2D-3D matches of a camera turned half-way round);
+3. a frame with too few matches on model points for PnP, but with parallax against an
+   adjacent registered frame, gets the relative pose of their essential matrix (OpenCV),
+   its step length from the model points both see, refined by least squares over the
+   epipolar and reprojection errors (SciPy);
+4. a frame that none of these register but that matches an adjacent registered frame
    under a pure rotation (every match explained by ``x_b ~ K R K^-1 x_a`` within
    ``rotation_px``) gets that frame's centre and the rotated orientation. This is the
    exact model of a camera turning on the spot (the walkthroughs turn in place at each
    room), and the residual test refuses it wherever the camera moved.
 
-Frames that pass none of these stay unregistered (NaN), never invented. When too few
+After a consistency cut (:mod:`.consistency`) the frames it dropped go through 2-4
+again, outwards from the part kept and the pure rotation first, and the model is
+checked once more. Frames that pass none of these stay unregistered (NaN), never invented. When too few
 keyframes register (for example a batch that only turns, where no keyframe pair has
 parallax) the batch falls back to SfM over every frame.
 
@@ -85,6 +94,15 @@ class KeyframeOptions:
     COLMAP builds from them goes wrong (measured on a turning batch of 21 frames at
     13-20 degrees per frame: camera-path error 0.19 m with every third frame, 0.007 m with
     every frame)."""
+    max_turn_error_deg: float = 30.0
+    """A PnP pose is refused when it turns the frame this much away from the turn its
+    matches with an adjacent registered frame fit (:func:`_turn_agrees`)."""
+    two_view: bool = True
+    """A frame that PnP cannot register (too few of its matches have a point) but that
+    shows parallax against an adjacent registered frame: the relative pose of their
+    essential matrix, its step length from the points they share (:func:`_two_view_pose`)."""
+    two_view_parallax_px: float = 2.0
+    two_view_points: int = 8
     grow: bool = True
     """Triangulate new points between each frame PnP registers and the registered frames it
     was matched with, so the model grows into parts of the room the keyframes did not
@@ -241,7 +259,7 @@ def register_remaining(res: SfmResult, images: np.ndarray, sfm: SfmOptions, opti
                        rotation_first: bool = False) -> SfmResult:
     """``res`` with its unregistered frames registered where they can be: by PnP against
     the model's points (which grow by each new frame's triangulations), then by a checked
-    pure rotation from an adjacent registered frame (steps 1-3 of the module docstring).
+    pure rotation from an adjacent registered frame (steps 1-4 of the module docstring).
     Frames without SIFT features get them here. ``counts`` gains ``pnp`` and ``rotation``.
     ``rotation_first``: try the pure rotation before PnP (for frames a consistency cut
     dropped, where PnP against a few points of a repeated texture is the likelier error),
@@ -294,18 +312,28 @@ def register_remaining(res: SfmResult, images: np.ndarray, sfm: SfmOptions, opti
                     if p >= 0 and a not in seen:
                         seen.add(a)
                         rows.append((a, p, k, b))
-            if not rows:
-                continue
-            r = np.asarray(rows, np.int64)
-            with timed(seconds, "pnp"):
+            got = None
+            if rows:
+                r = np.asarray(rows, np.int64)
+                with timed(seconds, "pnp"):
                     got = _pnp(res.points[r[:, 1]].astype(np.float64), xy_j[r[:, 0]].astype(np.float64), Kr,
-                           options, sfm.min_inliers)
+                               options, sfm.min_inliers)
+                if got is not None and not _turn_agrees(res, j, got[0], Kr, options, sfm.min_inliers):
+                    got = None  # a pose its neighbour's matches contradict (a repeated texture)
+                if got is not None:
+                    T, mask = got
+                    r = r[mask]
+                    counts["pnp"] += 1
+            if got is None and options.two_view:
+                with timed(seconds, "pnp"):
+                    got = _two_view_pose(res, j, found, kp2pt, Kr, options, sfm.min_inliers)
+                if got is not None:
+                    T, r = got
+                    found = {int(r[0, 2]): found[int(r[0, 2])]}
+                    counts["two_view"] = counts.get("two_view", 0) + 1
             if got is None:
                 continue
-            T, mask = got
-            r = r[mask]
             res.registered[j], res.cam_to_world[j] = True, T
-            counts["pnp"] += 1
             arr = np.full(len(xy_j), -1, np.int64)
             arr[r[:, 0]] = r[:, 1]
             kp2pt[j] = arr
@@ -328,6 +356,127 @@ def register_remaining(res: SfmResult, images: np.ndarray, sfm: SfmOptions, opti
         _rotation_bridge(res, Kr, options, sfm.min_inliers, counts)
     return dataclasses.replace(res, obs_frame=np.concatenate(obs_f), obs_point=np.concatenate(obs_p),
                                obs_xy=np.concatenate(obs_xy), obs_kp=np.concatenate(obs_kp))
+
+
+def _turn_agrees(res: SfmResult, j: int, T: np.ndarray, K: np.ndarray, options: KeyframeOptions,
+                 min_matches: int) -> bool:
+    """Whether pose ``T`` of frame ``j`` turns it from its nearest registered neighbour
+    (within ``rotation_reach``) by what their own matches fit, within ``max_turn_error_deg``
+    (True where no neighbour has ``2 * min_matches`` matches to test it with). PnP against
+    a repeated texture on the far wall can explain its matches with a camera turned
+    half-way round; the neighbour's matches show the true turn."""
+    f = len(res.registered)
+    for d in range(1, options.rotation_reach + 1):
+        for n in (j - d, j + d):
+            if not (0 <= n < f and res.registered[n]) or res.keypoints[n].size == 0:
+                continue
+            m = match_descriptors(res.descriptors[n], res.descriptors[j], options.ratio)
+            if len(m) < 2 * min_matches:
+                continue
+            R_fit, _ = fit_rotation(K, res.keypoints[n][m[:, 0]], res.keypoints[j][m[:, 1]])
+            R_model = T[:3, :3].T @ res.cam_to_world[n][:3, :3]  # rays of n -> rays of j
+            return rotation_angle_deg(R_model @ R_fit.T) <= options.max_turn_error_deg
+    return True
+
+
+def _two_view_pose(res: SfmResult, j: int, found: Dict[int, np.ndarray], kp2pt: Dict[int, np.ndarray],
+                   K: np.ndarray, options: KeyframeOptions, min_inliers: int):
+    """Frame ``j``'s pose from its essential matrix with an adjacent registered frame ``n``
+    (within ``rotation_reach``; ``found[n]``: their matches, rows ``(kp of j, kp of n)``):
+    the rotation and the direction of the step from the matches, the step's length from
+    the model points ``n`` sees that ``j`` matched (each gives it by one linear equation;
+    their median, refitted on those that reproject within ``reprojection_px``). Where the
+    matches show parallax (``two_view_parallax_px``) and at least ``two_view_points``
+    points, half of them, agree. Returns ``(T, rows (a, point, n, b))`` or None."""
+    Kinv = np.linalg.inv(K)
+    for n in sorted((k for k in found if 0 < abs(k - j) <= options.rotation_reach), key=lambda k: abs(k - j)):
+        m = found[n]
+        if len(m) < 2 * min_inliers:
+            continue
+        xj = res.keypoints[j][m[:, 0]].astype(np.float64)
+        xn = res.keypoints[n][m[:, 1]].astype(np.float64)
+        _, resid = fit_rotation(K, xn, xj)
+        if np.median(resid) < options.two_view_parallax_px:
+            continue  # (nearly) a pure turn: no step direction
+        E, mask = cv2.findEssentialMat(xn, xj, K, cv2.RANSAC, 0.999, 1.0)
+        if E is None or E.shape != (3, 3) or mask is None or int(mask.sum()) < min_inliers:
+            continue
+        good, R, t, mask = cv2.recoverPose(E, xn, xj, K, mask=mask.copy())
+        if good < min_inliers:
+            continue
+        t = t.ravel()
+        pid = kp2pt[n][m[:, 1]]
+        sel = np.flatnonzero((mask.ravel() > 0) & (pid >= 0))
+        if len(sel) < options.two_view_points:
+            continue
+        T_cn = np.linalg.inv(res.cam_to_world[n])
+        Xn = res.points[pid[sel]] @ T_cn[:3, :3].T + T_cn[:3, 3]  # points in camera n
+        u = np.c_[xj[sel], np.ones(len(sel))] @ Kinv.T
+        a, b = np.cross(u, Xn @ R.T), np.cross(u, np.broadcast_to(t, u.shape))  # a + s b = 0
+        bb = (b * b).sum(1)
+        ok = bb > 1e-12
+        if ok.sum() < options.two_view_points:
+            continue
+        scale = float(np.median(-(a[ok] * b[ok]).sum(1) / bb[ok]))
+        for _ in range(2):
+            if not scale > 0:
+                break
+            Xj = Xn @ R.T + scale * t
+            z = Xj[:, 2]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                uv = (Xj @ K.T)[:, :2] / z[:, None]
+            inl = (z > 1e-9) & (np.linalg.norm(uv - xj[sel], axis=1) < options.reprojection_px)
+            if inl.sum() < options.two_view_points or inl.mean() < 0.5:
+                scale = 0.0
+                break
+            scale = float(-(a[inl] * b[inl]).sum() / (b[inl] * b[inl]).sum())
+        if not scale > 0:
+            continue
+        ep = np.flatnonzero(mask.ravel() > 0)
+        R, t = _refine_two_view(K, R, scale * t, xn[ep], xj[ep], Xn[inl], xj[sel[inl]])
+        Xj = Xn @ R.T + t
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = (Xj @ K.T)[:, :2] / Xj[:, 2:3]
+        inl = (Xj[:, 2] > 1e-9) & (np.linalg.norm(uv - xj[sel], axis=1) < options.reprojection_px)
+        if inl.sum() < options.two_view_points:
+            continue
+        T_jn = np.eye(4)  # camera n -> camera j
+        T_jn[:3, :3], T_jn[:3, 3] = R, t
+        T = res.cam_to_world[n] @ np.linalg.inv(T_jn)
+        rows = np.c_[m[sel[inl], 0], pid[sel[inl]], np.full(int(inl.sum()), n), m[sel[inl], 1]].astype(np.int64)
+        return T, rows
+    return None
+
+
+def _refine_two_view(K: np.ndarray, R: np.ndarray, t: np.ndarray, xn: np.ndarray, xj: np.ndarray,
+                     Xn: np.ndarray, xj_pts: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """``x_j = R x_n + t`` refined by least squares (SciPy, soft-L1) over the Sampson
+    distances of the epipolar inliers ``xn <-> xj`` and the reprojections of the model
+    points ``Xn`` (camera ``n`` coordinates) at ``xj_pts``, all in pixels."""
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    Kinv = np.linalg.inv(K)
+    hn = np.c_[xn, np.ones(len(xn))]
+    hj = np.c_[xj, np.ones(len(xj))]
+
+    def residuals(p):
+        Rp = Rotation.from_rotvec(p[:3]).as_matrix()
+        tp = p[3:]
+        tx = np.array([[0, -tp[2], tp[1]], [tp[2], 0, -tp[0]], [-tp[1], tp[0], 0]])
+        F = Kinv.T @ tx @ Rp @ Kinv
+        Fx, Ftx = hn @ F.T, hj @ F
+        num = (hj * Fx).sum(1)
+        den = np.sqrt(Fx[:, 0] ** 2 + Fx[:, 1] ** 2 + Ftx[:, 0] ** 2 + Ftx[:, 1] ** 2) + 1e-12
+        Xj = Xn @ Rp.T + tp
+        z = np.maximum(Xj[:, 2], 1e-6)
+        uv = np.c_[K[0, 0] * Xj[:, 0] / z + K[0, 2], K[1, 1] * Xj[:, 1] / z + K[1, 2]]
+        return np.r_[num / den, (uv - xj_pts).ravel()]
+
+    p0 = np.r_[Rotation.from_matrix(R).as_rotvec(), t]
+    scales = np.r_[np.full(3, 1e-2), np.full(3, 0.1 * max(float(np.linalg.norm(t)), 1e-3))]
+    sol = least_squares(residuals, p0, loss="soft_l1", f_scale=1.0, x_scale=scales, max_nfev=50)
+    return Rotation.from_rotvec(sol.x[:3]).as_matrix(), sol.x[3:]
 
 
 def _triangulate_new(res: SfmResult, kp2pt: Dict[int, np.ndarray], j: int, k: int, m: np.ndarray,
