@@ -58,8 +58,8 @@ from lexisg_jax.mapper.evaluation import score_map  # noqa: E402
 from models.image.frontend import make_image_frontend  # noqa: E402
 from models.simulated import SimulatedNoise, make_simulated_frontend  # noqa: E402
 
-from lexisg_jax.cli.common import IMAGE_BATCH  # noqa: E402  (the image front end's batch in run and demo)
-IMAGE_MAPPER = {"max_room_frames": 0, "pair_frames": 3, "weak_edge_prior": True}
+from lexisg_jax.cli.common import IMAGE_BATCH, IMAGE_WEAK_EDGE_PRIOR  # noqa: E402  (as in run and demo)
+IMAGE_MAPPER = {"max_room_frames": 0, "pair_frames": 3, "weak_edge_prior": IMAGE_WEAK_EDGE_PRIOR}
 """Mapper settings of the image column beside the batch size (``--max-room-frames``,
 ``--pair-frames``): no length cut by default (on the development world with 24-frame batches,
 cuts at 24 and 40 frames registered more frames, 94 % at 24, but gave no better map ATE,

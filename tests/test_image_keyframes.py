@@ -303,3 +303,21 @@ def test_descriptor_matches_are_mutual_ratio_test_nearest_neighbours_as_opencv_f
     assert got == ref and len(got) >= 140
     assert {(i, i) for i in range(150)} >= {r for r in got if r[0] < 150}
     assert match_descriptors(da[:1], db, 0.8).shape == (0, 2)
+
+
+def test_the_turn_between_two_frames_needs_no_room_depth():
+    import cv2
+
+    from models.image.motion import rotation_angle_deg
+    from models.image.pairs import estimate_turn, estimate_turns
+
+    p = _texture(seed=3)
+    R_qp = _rot_y(10.0) @ np.array([[1, 0, 0], [0, np.cos(0.05), -np.sin(0.05)], [0, np.sin(0.05), np.cos(0.05)]])
+    q = cv2.warpPerspective(p, K @ R_qp @ np.linalg.inv(K), (320, 240), flags=cv2.INTER_LINEAR)
+    R, weight, why = estimate_turn(p, q, K)
+    assert why == "" and weight == 1.0 and rotation_angle_deg(R @ R_qp) < 0.3  # R_pq = R_qp^T
+    est, reasons = estimate_turns(np.stack([p, p]), np.stack([q, _texture(seed=4)]), K)
+    valid = np.asarray(est.valid)
+    assert valid.tolist() == [True, False] and "overlap" in reasons[1]
+    par = np.asarray(est.T_pq.wxyz_xyz_logs)
+    assert np.allclose(par[0, 4:], 0.0) and np.isnan(par[1]).all()

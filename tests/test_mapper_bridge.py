@@ -229,3 +229,61 @@ def test_consecutive_rooms_without_a_valid_pair_get_a_motion_prior_in_the_unit_r
     measured, info, _ = est.estimate(a, b, False, [0.0, 0.1, -0.1])
     assert measured[7] == pytest.approx(0.0)
     assert 1.0 / info[6, 6] == pytest.approx(unit_ratio_sigma([0.0, 0.1, -0.1]))
+
+
+class _TurnsNoPairs(_NoPairs):
+    """No valid pair, but the turn of every consecutive pair: ``turn`` rad about z, except
+    for images whose first pixel is 255 (then the pair is invalid)."""
+
+    def __init__(self, turn: float, weight: float = 1.0) -> None:
+        self.turn, self.weight, self.calls = turn, weight, []
+
+    def relative_rotation(self, images_p, images_q):
+        m = images_p.shape[0]
+        self.calls.append(m)
+        par = onp.zeros((m, 8))
+        par[:, 0], par[:, 3] = onp.cos(self.turn / 2), onp.sin(self.turn / 2)
+        valid = onp.asarray(images_q)[:, 0, 0, 0] != 255
+        return PairEstimate(T_pq=Sim3(jnp.asarray(par)), confidence=jnp.full(m, self.weight), valid=jnp.asarray(valid))
+
+
+def test_consecutive_rooms_without_a_valid_pair_get_the_turn_chained_across_their_unregistered_frames():
+    import contextlib
+
+    from lexisg_jax.mapper.config import MapperConfig
+    from lexisg_jax.mapper.edge_estimation import EdgeEstimator
+    from lexisg_jax.mapper.store import RoomFrames
+    from lexisg_jax.protocols import TurnEstimator
+    from lexisg_jax.rooms.transition_edges import EdgeFusionParams
+
+    imgs = onp.zeros((10, 4, 4, 3), onp.uint8)
+    poses_a = _line_poses(10, 0.1, 0.05)
+    poses_b = _line_poses(10, 0.05, -0.1)
+    # a's frames 10, 11 and b's frames 12, 13 did not register: 5 turns from frame 9 to 14
+    a = RoomFrames(0, onp.arange(10), (0, 13), local_poses=poses_a, images=imgs,
+                   gap_ids=onp.array([10, 11, 12]), gap_images=onp.zeros((3, 4, 4, 3), onp.uint8))
+    b = RoomFrames(1, onp.arange(14, 24), (11, 23), local_poses=poses_b, images=imgs,
+                   gap_ids=onp.array([11, 12, 13]), gap_images=onp.zeros((3, 4, 4, 3), onp.uint8))
+    front = _TurnsNoPairs(0.3)
+    assert isinstance(front, TurnEstimator) and not isinstance(_NoPairs(), TurnEstimator)
+    cfg = MapperConfig(weak_edge_prior=True)
+    est = EdgeEstimator(front, cfg, EdgeFusionParams(), contextlib.nullcontext)
+    R, sigma, count = est.turn_across(a, b)
+    assert count == 5 and front.calls == [5] and sigma == pytest.approx(cfg.turn_sigma * onp.sqrt(5.0))
+    measured, info, pairs = est.estimate(a, b, False, [0.0, 0.1, -0.1])
+    assert "rotation measured by 5 chained turns" in pairs.note
+    cam = onp.asarray((Sim3(jnp.asarray(measured)) @ Sim3(jnp.asarray(poses_b[0]))).as_matrix())
+    last = onp.asarray(Sim3(jnp.asarray(poses_a[-1])).as_matrix())
+    rz = onp.array([[onp.cos(1.5), -onp.sin(1.5), 0], [onp.sin(1.5), onp.cos(1.5), 0], [0, 0, 1]])
+    onp.testing.assert_allclose(cam[:3, :3], last[:3, :3] @ rz, atol=1e-6)  # b's first camera turned 1.5 rad
+    onp.testing.assert_allclose(cam[:3, 3], last[:3, 3], atol=1e-6)  # where a's last one was
+    onp.testing.assert_allclose(onp.diag(info)[3:6], 1.0 / (cfg.turn_sigma * onp.sqrt(5.0)))
+    half = EdgeEstimator(_TurnsNoPairs(0.3, weight=0.5), cfg, EdgeFusionParams(), contextlib.nullcontext)
+    assert half.turn_across(a, b)[1] == pytest.approx(2 * sigma)  # turns of weight 1/2: twice the sigma
+    # one turn missing: the prior keeps its unmeasured rotation (b's camera as a's)
+    b.gap_images[2, 0, 0, 0] = 255  # frame 13, only b has it
+    assert est.turn_across(a, b) is None
+    measured, info, pairs = est.estimate(a, b, False, [0.0, 0.1, -0.1])
+    cam = onp.asarray((Sim3(jnp.asarray(measured)) @ Sim3(jnp.asarray(poses_b[0]))).as_matrix())
+    onp.testing.assert_allclose(cam[:3, :3], last[:3, :3], atol=1e-6)
+    assert "chained turns" not in pairs.note and onp.diag(info)[3] < 1.0 / (cfg.turn_sigma * onp.sqrt(5.0))

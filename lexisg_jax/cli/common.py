@@ -24,6 +24,10 @@ FRONT_ENDS = (IMAGE, SIMULATED)
 #: geometry bridges (on the development world: 2 of 15 rooms failed at 60, 6 at 24, at
 #: about the same time, since failing batches cost as much as registering ones).
 IMAGE_BATCH = 60
+#: The image front end links consecutive rooms without a valid transition pair by a motion
+#: prior (``MapperConfig.weak_edge_prior``, its rotation measured across the unregistered
+#: frames between them) rather than by the identity between two unrelated room frames.
+IMAGE_WEAK_EDGE_PRIOR = True
 
 
 class UserError(LexisgError):

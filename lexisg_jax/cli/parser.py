@@ -6,7 +6,7 @@ import argparse
 import sys
 from typing import Any, Optional
 
-from .common import EXIT_USER, FRONT_ENDS, IMAGE, IMAGE_BATCH, SIMULATED, UserError
+from .common import EXIT_USER, FRONT_ENDS, IMAGE, IMAGE_BATCH, IMAGE_WEAK_EDGE_PRIOR, SIMULATED, UserError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -134,7 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _mapper_config(args: argparse.Namespace, fps: Optional[float] = None, image: bool = False) -> Any:
     """The MapperConfig of the options; with ``fps`` (the demo) the frame counts of the
     room cut default to fixed walking times instead of fixed frame counts. ``image``:
-    the image front end's default batch size."""
+    the image front end's default batch size and weak-edge prior."""
     from ..mapper.config import MapperConfig
 
     if args.batch_size is None:
@@ -152,4 +152,5 @@ def _mapper_config(args: argparse.Namespace, fps: Optional[float] = None, image:
         loop_closure=not args.no_loop_closure and args.mode == "rooms",
         min_room_length=min_room, persistence=persistence, exit_persistence=exit_persistence,
         exit_trigger=not args.no_exit_trigger, lift_objects=not args.no_objects,
+        weak_edge_prior=image and IMAGE_WEAK_EDGE_PRIOR,
     )

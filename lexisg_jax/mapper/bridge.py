@@ -108,20 +108,32 @@ def motion_prior(ids_a: onp.ndarray, poses_a: onp.ndarray, ids_b: onp.ndarray, p
 
 
 def weak_motion_prior(a: "RoomFrames", b: "RoomFrames", ratio: Optional[float], scale_sigma: float,
-                      fallback_sigma: float) -> Tuple[onp.ndarray, onp.ndarray, str]:
+                      fallback_sigma: float, turn: Optional[Tuple[onp.ndarray, float, int]] = None
+                      ) -> Tuple[onp.ndarray, onp.ndarray, str]:
     """:func:`motion_prior` between two *consecutive* rooms whose pairs all failed: ``b``'s
     first keyframe where ``a``'s last one was, the cameras scaled by ``ratio`` (units of
     ``a`` per unit of ``b``, from the shared frames' depth) when it is known, with its
-    log-scale sigma then ``0.5 * scale_sigma``."""
+    log-scale sigma then ``0.5 * scale_sigma``. ``turn``: ``(R (3, 3), sigma, count)``,
+    the rotation of ``b``'s first camera in ``a``'s last camera measured across the
+    frames between them (``count`` chained turns), which then replaces the prior's
+    rotation (that is, the two cameras' orientations are related by ``R``), with that
+    rotation sigma."""
     measured, sqrt_info, desc = motion_prior(a.frame_ids, a.local_poses, b.frame_ids, b.local_poses,
                                              scale_sigma if ratio is None else 0.5 * scale_sigma,
                                              fallback_sigma)
-    if ratio is not None and onp.isfinite(ratio) and ratio > 0:
+    known_ratio = ratio is not None and onp.isfinite(ratio) and ratio > 0
+    if known_ratio or turn is not None:
         last, first = int(onp.argmax(a.frame_ids)), int(onp.argmin(b.frame_ids))
         pa, pb = (Sim3(jnp.asarray(onp.asarray(p, onp.float64))) for p in (a.local_poses[last], b.local_poses[first]))
-        unit = Sim3(jnp.asarray([1.0, 0, 0, 0, 0, 0, 0, float(onp.log(ratio))]))
-        measured = onp.asarray((pa @ unit @ pb.inverse()).wxyz_xyz_logs, onp.float64)
-    return measured, sqrt_info, desc.replace(PRIOR_NOTE, "motion prior between consecutive rooms")
+        link = onp.eye(4)
+        link[:3, :3] = (float(ratio) if known_ratio else 1.0) * (onp.eye(3) if turn is None else turn[0])
+        measured = onp.asarray((pa @ Sim3.from_matrix(jnp.asarray(link)) @ pb.inverse()).wxyz_xyz_logs, onp.float64)
+    desc = desc.replace(PRIOR_NOTE, "motion prior between consecutive rooms")
+    if turn is not None:
+        sqrt_info = sqrt_info.copy()
+        sqrt_info[3:6, 3:6] = onp.eye(3) / float(turn[1])
+        desc += f"; rotation measured by {turn[2]} chained turns (sigma {onp.degrees(turn[1]):.2g} deg)"
+    return measured, sqrt_info, desc
 
 
 def release_scale(sqrt_info: onp.ndarray, sigma: float) -> onp.ndarray:

@@ -71,7 +71,11 @@ class MapperConfig:
         ``weak_edge_prior`` (off: that identity edge): two consecutive rooms without a
         valid pair are linked by a motion prior instead (the next room's first camera
         where the last one of the previous room was, in the unit ratio of their shared
-        frames when known; :func:`lexisg_jax.mapper.bridge.weak_motion_prior`).
+        frames when known; :func:`lexisg_jax.mapper.bridge.weak_motion_prior`). When the
+        front end is a :class:`~lexisg_jax.protocols.TurnEstimator`, that prior's rotation
+        is measured: the turns of the consecutive batch frames between the two
+        registered cameras (the unregistered ones included), chained, with sigma
+        ``turn_sigma`` (radians) over each turn's weight, added in quadrature.
     Graph
         ``node_capacity`` room slots (edges: twice that) allocated up front, so the
         optimiser compiles once for maps up to that size (it grows by doubling).
@@ -119,6 +123,7 @@ class MapperConfig:
     min_registered_frames: int = 3
     gap_sigma: float = 10.0
     weak_edge_prior: bool = False
+    turn_sigma: float = 0.035
     room_voxel: float = 0.05
     max_room_points: int = 200_000
     node_capacity: int = 64
@@ -154,7 +159,7 @@ class MapperConfig:
             raise field_error("merge_max_rotation", None, "merge thresholds: rotation and spread > 0, overlap in [0, 1]")
         if int(self.tau_r) < 1:
             raise field_error("tau_r", None, f"{self.tau_r} must be >= 1")
-        for name in ("gap_sigma", "room_voxel", "temperature"):
+        for name in ("gap_sigma", "room_voxel", "temperature", "turn_sigma"):
             if not getattr(self, name) > 0:
                 raise field_error(name, None, f"{getattr(self, name)} must be positive")
         if int(self.exit_persistence) < 1:

@@ -13,16 +13,17 @@ uncertainty says what the failure leaves known (:mod:`lexisg_jax.mapper.bridge`)
 
 from __future__ import annotations
 
-from typing import Callable, ContextManager, List, Tuple
+from typing import Callable, ContextManager, List, Optional, Tuple
 
 import numpy as onp
 from jax import numpy as jnp
 
 from ..errors import LexisgError
-from ..protocols import PairEstimate, Reconstructor
+from ..protocols import PairEstimate, Reconstructor, TurnEstimator
 from ..rooms.edges import IDENTITY_PARAMS as _IDENTITY
 from ..rooms.edges import fuse_stored_pairs, scale_ratio
 from ..rooms.transition_edges import EdgeFusionParams
+from ..sim3 import Sim3
 from .bridge import motion_prior, release_scale, unit_ratio_sigma, weak_motion_prior
 from .config import MapperConfig
 from .store import EdgePairs, RoomFrames, host
@@ -79,6 +80,47 @@ class EdgeEstimator:
                 note = f"relative_pose raised {type(err).__name__}: {err}"
         return t_pq, valid, note
 
+    def turn_across(self, a: RoomFrames, b: RoomFrames) -> Optional[Tuple[onp.ndarray, float, int]]:
+        """The rotation of ``b``'s first registered camera in ``a``'s last one, chained from
+        the front end's turns (:class:`~lexisg_jax.protocols.TurnEstimator`) of each pair
+        of consecutive frames between them (the rooms' unregistered boundary runs), its
+        sigma (``turn_sigma / weight`` per turn, in quadrature) and the number of turns;
+        None when the front end has none or a turn is missing."""
+        if not isinstance(self.reconstructor, TurnEstimator) or a.images is None or b.images is None:
+            return None
+        if not (a.frame_ids.size and b.frame_ids.size):
+            return None
+        la, fb = int(onp.argmax(a.frame_ids)), int(onp.argmin(b.frame_ids))
+        last, first = int(a.frame_ids[la]), int(b.frame_ids[fb])
+        if first <= last:
+            return None
+        frames = {last: a.images[la], first: b.images[fb]}
+        for room in (a, b):
+            if room.gap_images is not None:
+                for f, image in zip(room.gap_ids.tolist(), room.gap_images):
+                    if last < int(f) < first:
+                        frames.setdefault(int(f), image)
+        ids = sorted(frames)
+        images = onp.stack([frames[f] for f in ids])
+        try:
+            with self._front_end():
+                est = self.reconstructor.relative_rotation(jnp.asarray(images[:-1]), jnp.asarray(images[1:]))
+            par = onp.asarray(est.T_pq.wxyz_xyz_logs, onp.float64)
+            valid = onp.asarray(est.valid, bool)
+            weight = onp.asarray(est.confidence, onp.float64)
+        except Exception:
+            return None
+        if (valid.shape != (len(ids) - 1,) or not valid.all() or not onp.isfinite(par).all()
+                or not (weight > 0).all()):
+            return None
+        rot = onp.asarray(Sim3(jnp.asarray(par)).as_matrix(), onp.float64)[:, :3, :3]
+        chained = onp.eye(3)
+        for r in rot:
+            chained = chained @ r
+        u, _, vt = onp.linalg.svd(chained)
+        sigma = self.config.turn_sigma * float(onp.sqrt((1.0 / onp.minimum(weight, 1.0) ** 2).sum()))
+        return u @ vt, sigma, len(ids) - 1
+
     def estimate(self, a: RoomFrames, b: RoomFrames, bridge: bool, unit_ratios: List[float]
                  ) -> Tuple[onp.ndarray, onp.ndarray, EdgePairs]:
         """Transition edge ``a -> b`` (eq. 2): ``(measured (8,), sqrt_info (7, 7), pairs)``
@@ -109,8 +151,9 @@ class EdgeEstimator:
             # Consecutive rooms: b's first camera where a's last one was (the frames are
             # adjacent in the stream), in the rooms' unit ratio where the shared frames
             # measure it, rather than the identity between two unrelated room frames.
+            turn = self.turn_across(a, b)
             measured, sqrt_info, desc = weak_motion_prior(a, b, ratio, unit_ratio_sigma(unit_ratios),
-                                                          cfg.gap_sigma)
+                                                          cfg.gap_sigma, turn)
             return measured, sqrt_info, stored(0, f"weak edge ({note}); {desc}")
         sqrt_info = host(fused.sqrt_info, onp.float64)
         if bridge and ratio is None:  # no shared frame: the rooms' unit ratio is not observed

@@ -83,6 +83,11 @@ class RoomFrames:
     """Depth maps of the boundary frames (stream id -> ``(H, W)``), for scale ratios."""
     unregistered: onp.ndarray = dataclasses.field(default_factory=lambda: onp.zeros(0, onp.int64))
     """Stream ids the reconstruction left unregistered (dropped from the room)."""
+    gap_ids: onp.ndarray = dataclasses.field(default_factory=lambda: onp.zeros(0, onp.int64))
+    """Unregistered stream ids before the first and after the last registered frame
+    (the boundary runs a transition edge may have to cross), ascending."""
+    gap_images: Optional[onp.ndarray] = None
+    """``(K, H, W, 3)`` uint8 images of :attr:`gap_ids` (for the turns across the runs)."""
     object_slots: onp.ndarray = dataclasses.field(default_factory=lambda: onp.zeros(0, onp.int64))
     """``(K,)`` the room's object slots in the scene graph, in the room's object order."""
     object_extents: onp.ndarray = dataclasses.field(default_factory=lambda: onp.zeros((0, 3)))
@@ -105,6 +110,8 @@ class RoomFrames:
         """Forget what only a live room needs (a merge superseded it)."""
         self.images = None
         self.features = None
+        self.gap_images = None
+        self.gap_ids = onp.zeros(0, onp.int64)
         self.boundary_depth = {}
         self.colors = onp.zeros((0, 3))
         self.areas = None

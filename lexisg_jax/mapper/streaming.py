@@ -362,6 +362,10 @@ class StreamingMapper:
             # Unregistered frames: no keyframe pose, no points, no pairs, no loop-closure features.
             keep = onp.isin(room.frame_ids, onp.asarray(recon.frame_ids))
             room.unregistered = room.frame_ids[~keep].copy()
+            if keep.any():  # the unregistered runs at both ends, for the turns across them
+                reg = onp.flatnonzero(keep)
+                ends = ~keep & ((onp.arange(keep.size) < reg[0]) | (onp.arange(keep.size) > reg[-1]))
+                room.gap_ids, room.gap_images = room.frame_ids[ends].copy(), room.images[ends].copy()
             room.frame_ids = room.frame_ids[keep].copy()
             room.images = room.images[keep].copy()
             if room.features is not None:

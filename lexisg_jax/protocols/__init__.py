@@ -12,6 +12,10 @@ Three roles, each a :class:`typing.Protocol` (``runtime_checkable``, so
 * :class:`ObjectSegmenter` -- open-vocabulary detection + tracking that returns
   :class:`InstanceMasks` for a room batch.
 
+A reconstructor may also be a :class:`TurnEstimator` (``relative_rotation``: the turn
+between two frames it could not place), which the mapper uses across unregistered
+frames between consecutive rooms.
+
 Arrays that cross these protocols are JAX arrays (torch models convert with DLPack,
 ``jax.dlpack.from_dlpack``). Nothing in this module imports torch.
 
@@ -59,7 +63,7 @@ Modules
 from .checks import IDENTITY_TOLERANCE, check_frame_ids, check_images  # noqa: F401  (IDENTITY_TOLERANCE: not in __all__)
 from .masks import InstanceMasks
 from .reconstruction import PairEstimate, RoomReconstruction
-from .roles import CueEncoder, ObjectSegmenter, Reconstructor
+from .roles import CueEncoder, ObjectSegmenter, Reconstructor, TurnEstimator
 
 __all__ = [
     "CueEncoder",
@@ -68,6 +72,7 @@ __all__ = [
     "PairEstimate",
     "Reconstructor",
     "RoomReconstruction",
+    "TurnEstimator",
     "check_frame_ids",
     "check_images",
 ]

@@ -1,5 +1,5 @@
 """The three front-end roles as runtime-checkable protocols: reconstructor, cue encoder,
-object segmenter."""
+object segmenter; and one optional capability of a reconstructor, :class:`TurnEstimator`."""
 
 from __future__ import annotations
 
@@ -52,6 +52,25 @@ class Reconstructor(Protocol):
             ``T_pq[m]``: pose of camera ``q`` in camera ``p``'s frame, with a
             confidence and a validity flag per pair.
         """
+        ...
+
+
+@runtime_checkable
+class TurnEstimator(Protocol):
+    """Optional: a reconstructor that can also measure how far a camera turned between
+    two frames it could not place (frames its reconstruction left unregistered).
+
+    The mapper uses it where two consecutive rooms have no valid transition pair: the
+    turns of the consecutive stream frames between the last registered camera of one
+    room and the first of the next, chained, give that link its rotation (the motion
+    prior keeps its position and scale)."""
+
+    def relative_rotation(self, images_p: jax.Array, images_q: jax.Array) -> PairEstimate:
+        """Rotation of ``M`` image pairs, as for ``relative_pose``: ``T_pq[m]`` has the
+        rotation of camera ``q`` in camera ``p``'s frame, zero translation and log-scale;
+        ``confidence[m]`` in ``(0, 1]`` weighs it (the mapper's sigma of the turn is
+        ``MapperConfig.turn_sigma / confidence``); ``valid[m]`` is False where the pair
+        does not show it (too few matches)."""
         ...
 
 

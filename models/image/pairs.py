@@ -40,8 +40,8 @@ from lexisg_jax.sim3 import Sim3
 
 from .motion import fit_rotation
 
-__all__ = ["DepthCache", "PairOptions", "estimate_pair", "estimate_pairs", "image_digest", "match_descriptors",
-           "sift_features"]
+__all__ = ["DepthCache", "PairOptions", "estimate_pair", "estimate_pairs", "estimate_turn", "estimate_turns",
+           "image_digest", "match_descriptors", "sift_features"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,6 +61,10 @@ class PairOptions:
     rotation_inlier_px: float = 2.0
     rotation_share: float = 0.7
     """... and at least this share of the matches lies within ``rotation_inlier_px``."""
+    planar_share: float = 0.8
+    planar_turn_weight: float = 0.2
+    """A turn from the essential matrix where one homography explains this share of the
+    matches (within 2 px) gets this weight (:func:`estimate_turn`)."""
 
 
 def image_digest(image: np.ndarray) -> str:
@@ -204,14 +208,10 @@ def _rotation_pair(a: np.ndarray, b: np.ndarray, dp, dq, K: np.ndarray, options:
     return T, float(inl.sum()), ""
 
 
-def estimate_pair(img_p: np.ndarray, img_q: np.ndarray, cache: DepthCache,
-                  options: PairOptions = PairOptions()) -> Tuple[np.ndarray, float, str]:
-    """``(T_pq 4x4, inlier count, "")`` or ``(NaN, 0, reason)`` for uint8 RGB images."""
-    nan = np.full((4, 4), np.nan)
-    dp, dq = cache.get(img_p), cache.get(img_q)
-    if dp is None or dq is None:
-        return nan, 0.0, "room depth unknown for a frame of the pair (not reconstructed here)"
-    K = dp[3]  # the camera is shared; p's room refined it
+def _pair_matches(img_p: np.ndarray, img_q: np.ndarray, options: PairOptions
+                  ) -> Tuple[np.ndarray, np.ndarray, str]:
+    """Matched SIFT keypoints ``(xy_p, xy_q)`` (float64) of two uint8 RGB frames and ``""``,
+    or empty arrays and the reason (fewer than ``options.min_inliers`` matches)."""
     gp, gq = (cv2.cvtColor(i, cv2.COLOR_RGB2GRAY) for i in (img_p, img_q))
     small = max(gp.shape) <= options.small_side
     feats = options.max_features or (1024 if small else 2048)
@@ -220,8 +220,21 @@ def estimate_pair(img_p: np.ndarray, img_q: np.ndarray, cache: DepthCache,
     xq, desc_q = sift_features(gq, feats, octave)
     m = match_descriptors(desc_p, desc_q, options.ratio)
     if len(m) < options.min_inliers:
-        return nan, 0.0, f"too little overlap: {len(m)} matches"
-    a, b = xp[m[:, 0]], xq[m[:, 1]]
+        return np.zeros((0, 2)), np.zeros((0, 2)), f"too little overlap: {len(m)} matches"
+    return xp[m[:, 0]].astype(np.float64), xq[m[:, 1]].astype(np.float64), ""
+
+
+def estimate_pair(img_p: np.ndarray, img_q: np.ndarray, cache: DepthCache,
+                  options: PairOptions = PairOptions()) -> Tuple[np.ndarray, float, str]:
+    """``(T_pq 4x4, inlier count, "")`` or ``(NaN, 0, reason)`` for uint8 RGB images."""
+    nan = np.full((4, 4), np.nan)
+    dp, dq = cache.get(img_p), cache.get(img_q)
+    if dp is None or dq is None:
+        return nan, 0.0, "room depth unknown for a frame of the pair (not reconstructed here)"
+    K = dp[3]  # the camera is shared; p's room refined it
+    a, b, why = _pair_matches(img_p, img_q, options)
+    if why:
+        return nan, 0.0, why
     rot = _rotation_pair(a, b, dp, dq, K, options)
     if rot is not None:
         return rot
@@ -254,6 +267,36 @@ def estimate_pair(img_p: np.ndarray, img_q: np.ndarray, cache: DepthCache,
     return T, float(good.sum()), ""
 
 
+def estimate_turn(img_p: np.ndarray, img_q: np.ndarray, K: np.ndarray,
+                  options: PairOptions = PairOptions()) -> Tuple[Optional[np.ndarray], float, str]:
+    """Rotation ``R_pq`` (camera ``q`` in camera ``p``'s frame) of two uint8 RGB frames
+    that needs no room depth, its weight in ``(0, 1]`` and ``""``; or ``(None, 0, reason)``.
+
+    The pure-rotation fit where it explains the matches (the residual tests of
+    :func:`_rotation_pair`; weight 1), else the rotation of their essential matrix
+    (RANSAC, cheirality), which a step of the camera does not bias (weight 1), except
+    where one homography explains most matches (a wall filling the view): a plane seen
+    from two places is a degenerate configuration of the essential matrix, whose rotation
+    is then often 10-25 degrees off (on the rendered walkthroughs), so it gets weight
+    ``options.planar_turn_weight``."""
+    a, b, why = _pair_matches(img_p, img_q, options)
+    if why:
+        return None, 0.0, why
+    R, resid = fit_rotation(K, a, b)  # rays of p -> rays of q
+    inl = resid < options.rotation_inlier_px
+    if (inl.sum() >= options.min_inliers and inl.mean() >= options.rotation_share
+            and np.median(resid[inl]) <= options.rotation_px):
+        return R.T, 1.0, ""
+    E, mask = cv2.findEssentialMat(a, b, K, method=cv2.RANSAC, prob=0.9999, threshold=1.0)
+    if E is None or E.shape != (3, 3):
+        return None, 0.0, "no essential matrix"
+    n_in, R, _, _ = cv2.recoverPose(E, a, b, K, mask=mask.copy())
+    if n_in < options.min_inliers:
+        return None, 0.0, f"too little overlap: {n_in} inliers"
+    _, hmask = cv2.findHomography(a, b, cv2.RANSAC, 2.0)
+    planar = hmask is not None and hmask.mean() >= options.planar_share
+    return R.T, (options.planar_turn_weight if planar else 1.0), ""
+
 def _to_uint8(images: jax.Array) -> np.ndarray:
     arr = np.asarray(images)
     return arr if arr.dtype == np.uint8 else np.rint(np.clip(arr, 0, 1) * 255).astype(np.uint8)
@@ -281,4 +324,31 @@ def estimate_pairs(images_p: jax.Array, images_q: jax.Array, cache: DepthCache,
         params[ok] = np.asarray(Sim3.from_matrix(jnp.asarray(mats_a[ok])).wxyz_xyz_logs)
     est = PairEstimate(T_pq=Sim3(wxyz_xyz_logs=jnp.asarray(params, fp.dtype)),
                        confidence=jnp.asarray(conf, fp.dtype), valid=jnp.asarray(ok))
+    return est, tuple(reasons)
+
+
+
+def estimate_turns(images_p: jax.Array, images_q: jax.Array, K: np.ndarray,
+                   options: PairOptions = PairOptions()) -> Tuple[PairEstimate, Tuple[str, ...]]:
+    """:func:`estimate_turn` of ``M`` pairs as a :class:`PairEstimate` (rotation only:
+    zero translation and log-scale; ``confidence`` the turn's weight) and the reason of
+    each invalid pair."""
+    fp, fq = check_images(images_p, "images_p"), check_images(images_q, "images_q")
+    if fp.shape[0] != fq.shape[0]:
+        from lexisg_jax.errors import field_error
+
+        raise field_error("images_q", None, f"{fq.shape[0]} images for {fp.shape[0]} in images_p")
+    params = np.full((fp.shape[0], 8), np.nan)
+    weight = np.zeros(fp.shape[0])
+    reasons = []
+    for k, (a, b) in enumerate(zip(_to_uint8(images_p), _to_uint8(images_q))):
+        R, weight[k], why = estimate_turn(a, b, K, options)
+        reasons.append(why)
+        if R is not None:
+            params[k] = 0.0
+            params[k, :4] = np.asarray(Sim3.from_matrix(jnp.asarray(np.block([[R, np.zeros((3, 1))],
+                                                                               [np.zeros((1, 3)), 1.0]]))).wxyz_xyz_logs)[:4]
+    ok = np.isfinite(params).all(axis=1)
+    est = PairEstimate(T_pq=Sim3(wxyz_xyz_logs=jnp.asarray(params, fp.dtype)),
+                       confidence=jnp.asarray(weight, fp.dtype), valid=jnp.asarray(ok))
     return est, tuple(reasons)

@@ -47,7 +47,7 @@ from .consistency import ConsistencyOptions, consistent_part, frame_matches
 from .densify import SweepOptions
 from .keyframes import KeyframeOptions, consecutive_matches, register_remaining, run_keyframe_sfm, uses_keyframes
 from .motion import check_rotation_only
-from .pairs import DepthCache, PairOptions, estimate_pairs
+from .pairs import DepthCache, PairOptions, estimate_pairs, estimate_turns
 from .sfm import SfmOptions, SfmResult, camera_matrix
 
 __all__ = [
@@ -408,4 +408,15 @@ class ImageReconstructor:
     def relative_pose(self, images_p: jax.Array, images_q: jax.Array) -> PairEstimate:
         est, self.last_pair_reasons = estimate_pairs(images_p, images_q, self.depth_cache,
                                                      self.pair_options)
+        return est
+
+    def relative_rotation(self, images_p: jax.Array, images_q: jax.Array) -> PairEstimate:
+        """:class:`~lexisg_jax.protocols.TurnEstimator`: the turn of each pair from its
+        matches alone (no room depth needed), with the camera of the first frame's room
+        when this object reconstructed it, else the configured intrinsics or field of view."""
+        imgs = _to_uint8(images_p)
+        h, w = imgs.shape[1:3]
+        known = self.depth_cache.get(imgs[0]) if len(imgs) else None
+        K = known[3] if known is not None else camera_matrix(w, h, self.config.intrinsics, self.config.fov_deg)
+        est, self.last_pair_reasons = estimate_turns(images_p, images_q, K, self.pair_options)
         return est
