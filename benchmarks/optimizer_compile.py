@@ -40,13 +40,13 @@ def _child(rooms: int, slots: int, runs: int) -> None:
     jax.config.update("jax_enable_x64", True)
     sys.path.insert(0, str(ROOT))
     from lexisg_jax.optim import OptimizerConfig
-    from lexisg_jax.optim.api import _solve_one_impl
+    from lexisg_jax.optim.api import _graph_leaves, _solve_one_impl
     from lexisg_jax.random_graphs import random_room_graph
 
     cfg = OptimizerConfig(robust_loss="huber", robust_scale=3.0, dense_max_dof=512)  # the mapper's
     graph = random_room_graph(rooms, seed=0, node_capacity=slots, edge_capacity=2 * slots).graph
     c0, t0 = time.process_time(), time.perf_counter()
-    lowered = jax.jit(_solve_one_impl, static_argnums=(0,)).lower(cfg, graph, None)
+    lowered = jax.jit(_solve_one_impl, static_argnums=(0,)).lower(cfg, _graph_leaves(graph), None)
     out = {"trace_lower_cpu": time.process_time() - c0, "trace_lower_wall": time.perf_counter() - t0}
     compiled = {}
     for name, options in VARIANTS.items():

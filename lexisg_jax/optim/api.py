@@ -27,7 +27,7 @@ import jax
 import numpy as onp
 
 from ..errors import LexisgError
-from ..graph import RoomPoseGraph
+from ..graph import RoomEdges, RoomPoseGraph
 from ..sim3 import Sim3
 from ..validation import is_traced
 from .checks import check_optimizable, structure_arrays
@@ -47,11 +47,33 @@ def _is_batched(graph: RoomPoseGraph) -> bool:
     return graph.poses.wxyz_xyz_logs.ndim == 3
 
 
-def _solve_one_impl(config: OptimizerConfig, graph: RoomPoseGraph, plan, init_plan=None):
-    return solve_differentiable(config, graph, plan, False, init_plan)
+def _graph_leaves(graph: RoomPoseGraph) -> tuple:
+    """The graph's nine arrays, read by attribute: the compiled solvers take these
+    instead of the graph, because jax's flattening of the nested dataclasses (on every
+    call, for the jit's arguments) costs ~10 us of a ~0.4 ms 8-room solve."""
+    e = graph.edges
+    return (graph.poses.wxyz_xyz_logs, graph.node_mask, graph.anchor, e.i, e.j, e.kind,
+            e.measured.wxyz_xyz_logs, e.sqrt_info, e.valid)
 
 
-def _solve_batch_impl(config: OptimizerConfig, graph: RoomPoseGraph, plan, init_plan=None):
+def _graph_of(leaves: tuple) -> RoomPoseGraph:
+    """Inverse of :func:`_graph_leaves`."""
+    poses, mask, anchor, i, j, kind, measured, sqrt_info, valid = leaves
+    edges = RoomEdges(i=i, j=j, kind=kind, measured=Sim3(measured), sqrt_info=sqrt_info,
+                      valid=valid)
+    return RoomPoseGraph(poses=Sim3(poses), node_mask=mask, anchor=anchor, edges=edges)
+
+
+def _any_tracer(leaves: tuple) -> bool:
+    return any(isinstance(x, jax.core.Tracer) for x in leaves)
+
+
+def _solve_one_impl(config: OptimizerConfig, leaves: tuple, plan, init_plan=None):
+    return solve_differentiable(config, _graph_of(leaves), plan, False, init_plan)
+
+
+def _solve_batch_impl(config: OptimizerConfig, leaves: tuple, plan, init_plan=None):
+    graph = _graph_of(leaves)
     # A BatchPlan covers the whole stack and stays unbatched; a stacked SparsePlan
     # is mapped with the graphs.
     axes = None if isinstance(plan, BatchPlan) else 0
@@ -230,7 +252,8 @@ def optimize(
     config = OptimizerConfig() if config is None else config
     # Each look at the leaves costs a few microseconds (a warm 8-room solve takes about
     # 0.4 ms): the structure is only looked at when something is traced.
-    traced = is_traced(graph)
+    leaves = _graph_leaves(graph)
+    traced = _any_tracer(leaves)
     structure_known = not (traced and is_traced(*structure_arrays(graph)))
     if validate and not traced:
         _validate(graph)
@@ -249,7 +272,7 @@ def optimize(
             f"plan: made for {plan.num_nodes} node slots of {plan.block} dof, the graph has "
             f"{n} slots of {block_size(config)} dof"
         )
-    # Dense single-graph programs use the classic emitters: compile CPU time 27-40 %
+    # Dense single-graph programs above ``tiny_max_nodes`` slots use the classic emitters: compile CPU time 27-40 %
     # lower (64 slots, the mapper's graph: 9.2 -> 6.8 s) for about the same run time
     # (64 slots: median 20.2 vs 17.9 ms per solve). Below 160 unknowns the fusion
     # emitters' solves are 10-15 % faster (interleaved, pinned: 8 rooms 0.43 vs 0.49 ms,
@@ -261,7 +284,10 @@ def optimize(
     elif plan is not None:
         classic = plan.num_steps > _CLASSIC_EMITTER_STEPS
     else:
-        classic = not batched and config.uses_dense(n)
+        # Tiny graphs keep the fusion emitters: they emit a scatter-add as one kernel,
+        # the classic ones as a while loop of one block per iteration, ~5 kernels each
+        # (8 rooms: ~1,900 instead of ~600 kernels per solve, 0.44 -> 0.38 ms warm).
+        classic = not batched and config.uses_dense(n) and not config.uses_tiny(n)
     emitters = "classic" if classic else "fusion"
     if classic and plan is not None and plan.num_steps > _LONG_PLAN_STEPS:
         emitters = "long"
@@ -269,7 +295,7 @@ def optimize(
     if config.init == "chordal" and not batched and plan is not None and structure_known:
         # the start's 3x3-block solves are sparse too
         init_plan = _plan_of(graph, 3)
-    args = (config, graph, plan) if init_plan is None else (config, graph, plan, init_plan)
+    args = (config, leaves, plan) if init_plan is None else (config, leaves, plan, init_plan)
     params, info = _SOLVERS[batched, emitters](*args)
     solved = RoomPoseGraph(
         poses=Sim3(params), node_mask=graph.node_mask, anchor=graph.anchor, edges=graph.edges

@@ -89,6 +89,11 @@ class OptimizerConfig:
         ``"spanning_tree"`` (measurements composed from the anchor); see
         :mod:`~lexisg_jax.optim.initialisation`. Gradients are implicit at the
         optimum and do not depend on the start.
+    tiny_max_nodes
+        Dense solves of graphs of at most this many node slots take the tiny-graph
+        path (:mod:`~lexisg_jax.optim.tiny_dense`: the dense Jacobian placed by a
+        one-hot broadcast and ``H``, ``g`` from one matrix product, a few XLA kernels
+        per iteration instead of ~130); 0 turns it off. Same results to rounding.
     chordal_rotation_steps
         Gauss-Newton steps on the rotation-only cost after the chordal relaxation's
         rotations (``init="chordal"``; 0: the relaxation's rotations as they are).
@@ -117,6 +122,7 @@ class OptimizerConfig:
     min_model_fidelity: float = 1e-3
     init: str = "odometry"
     chordal_rotation_steps: int = 1
+    tiny_max_nodes: int = 16
 
     def __post_init__(self) -> None:
         from ..errors import LexisgError
@@ -172,6 +178,12 @@ class OptimizerConfig:
         if self.linear_solver == "auto":
             return num_nodes * block_size(self) > self.dense_max_dof
         return self.linear_solver == "sparse"
+
+    def uses_tiny(self, num_nodes: int) -> bool:
+        """Whether a graph of ``num_nodes`` capacity takes the tiny-graph dense path
+        (:mod:`~lexisg_jax.optim.tiny_dense`): dense solves of at most
+        ``tiny_max_nodes`` node slots."""
+        return num_nodes <= self.tiny_max_nodes and self.uses_dense(num_nodes)
 
     def uses_dense(self, num_nodes: int) -> bool:
         """Whether the linear solves are dense for a graph of ``num_nodes`` capacity."""
