@@ -335,6 +335,27 @@ def test_one_compile_per_bucket():
     assert compiled() == after_first
 
 
+def test_tiny_graphs_compile_with_the_fusion_emitters_and_solve_as_the_classic_program():
+    """8-slot graphs (``tiny_max_nodes``) compile with the fusion emitters, whose
+    scatter-adds are single kernels; with the limit at 0 the same solve compiles with
+    the classic ones (scatter loops). Same arithmetic: equal to rounding."""
+    fusion, classic = optim_api._SOLVERS[False, "fusion"], optim_api._SOLVERS[False, "classic"]
+    g = _graph(8, 3).graph
+    before = (fusion._cache_size(), classic._cache_size())
+    tiny, info_tiny = optimize(g)
+    after_tiny = (fusion._cache_size(), classic._cache_size())
+    assert after_tiny[1] == before[1]  # nothing compiled with the classic emitters
+    plain, info_plain = optimize(g, OptimizerConfig(tiny_max_nodes=0))
+    assert (fusion._cache_size(), classic._cache_size())[0] == after_tiny[0]
+    assert int(info_tiny.iterations) == int(info_plain.iterations) >= 2
+    assert _rel(info_tiny.final_cost, info_plain.final_cost) < 1e-9
+    onp.testing.assert_allclose(
+        tiny.poses.wxyz_xyz_logs, plain.poses.wxyz_xyz_logs, rtol=1e-9, atol=1e-12
+    )
+    with pytest.raises(LexisgError, match="tiny_max_nodes"):
+        OptimizerConfig(tiny_max_nodes=-1)
+
+
 def test_vmap_over_graphs_of_different_sizes_equals_per_graph_solves():
     samples = [_graph(n, 30 + n) for n in (4, 6, 8)]
     graphs = [s.graph for s in samples]

@@ -272,11 +272,12 @@ def optimize(
             f"plan: made for {plan.num_nodes} node slots of {plan.block} dof, the graph has "
             f"{n} slots of {block_size(config)} dof"
         )
-    # Dense single-graph programs above ``tiny_max_nodes`` slots use the classic emitters: compile CPU time 27-40 %
-    # lower (64 slots, the mapper's graph: 9.2 -> 6.8 s) for about the same run time
-    # (64 slots: median 20.2 vs 17.9 ms per solve). Below 160 unknowns the fusion
-    # emitters' solves are 10-15 % faster (interleaved, pinned: 8 rooms 0.43 vs 0.49 ms,
-    # 16 rooms 0.73 vs 0.86 ms) for 2-3 s more compile per program; the compile wins.
+    # Dense single-graph programs above ``tiny_max_nodes`` slots use the classic
+    # emitters: compile CPU time 27-40 % lower (64 slots, the mapper's graph: 9.2 ->
+    # 6.8 s) for about the same run time (64 slots: median 20.2 vs 17.9 ms per solve).
+    # Tiny ones keep the fusion emitters, which emit a scatter-add as one kernel where
+    # the classic ones loop over the blocks, ~5 kernels per block (8 rooms: ~600
+    # instead of ~1,900 kernels per solve, warm 0.44 -> 0.38 ms; compile +0.7 s).
     # Compiler options exist only on a top-level jit: under a transform of the caller's
     # (traced graph) the caller's compilation applies.
     if traced:
@@ -284,9 +285,6 @@ def optimize(
     elif plan is not None:
         classic = plan.num_steps > _CLASSIC_EMITTER_STEPS
     else:
-        # Tiny graphs keep the fusion emitters: they emit a scatter-add as one kernel,
-        # the classic ones as a while loop of one block per iteration, ~5 kernels each
-        # (8 rooms: ~1,900 instead of ~600 kernels per solve, 0.44 -> 0.38 ms warm).
         classic = not batched and config.uses_dense(n) and not config.uses_tiny(n)
     emitters = "classic" if classic else "fusion"
     if classic and plan is not None and plan.num_steps > _LONG_PLAN_STEPS:

@@ -89,14 +89,17 @@ class OptimizerConfig:
         ``"spanning_tree"`` (measurements composed from the anchor); see
         :mod:`~lexisg_jax.optim.initialisation`. Gradients are implicit at the
         optimum and do not depend on the start.
-    tiny_max_nodes
-        Dense solves of graphs of at most this many node slots take the tiny-graph
-        path (:mod:`~lexisg_jax.optim.tiny_dense`: the dense Jacobian placed by a
-        one-hot broadcast and ``H``, ``g`` from one matrix product, a few XLA kernels
-        per iteration instead of ~130); 0 turns it off. Same results to rounding.
     chordal_rotation_steps
         Gauss-Newton steps on the rotation-only cost after the chordal relaxation's
         rotations (``init="chordal"``; 0: the relaxation's rotations as they are).
+    tiny_max_nodes
+        Single graphs of at most this many node slots that are solved densely (the
+        8- and 16-slot capacity buckets by default; 0: none) compile with XLA's fusion
+        emitters, which run a scatter-add as one kernel where the classic emitters
+        (kept for larger dense graphs: shorter compiles) run a while loop of about five
+        kernels per block. At 8 rooms that is ~600 instead of ~1,900 kernels per solve
+        (warm 0.44 -> 0.38 ms on the 2-core development CPU) for ~0.7 s more compile.
+        The arithmetic is the same: results equal to rounding.
     """
 
     max_iterations: int = 100
@@ -153,6 +156,8 @@ class OptimizerConfig:
             )
         if self.chordal_rotation_steps < 0:
             raise LexisgError("config.chordal_rotation_steps: must be at least 0")
+        if self.tiny_max_nodes < 0:
+            raise LexisgError("config.tiny_max_nodes: must be at least 0")
         if self.max_iterations < 1:
             raise LexisgError("config.max_iterations: must be at least 1")
 
@@ -180,9 +185,8 @@ class OptimizerConfig:
         return self.linear_solver == "sparse"
 
     def uses_tiny(self, num_nodes: int) -> bool:
-        """Whether a graph of ``num_nodes`` capacity takes the tiny-graph dense path
-        (:mod:`~lexisg_jax.optim.tiny_dense`): dense solves of at most
-        ``tiny_max_nodes`` node slots."""
+        """Whether a single graph of ``num_nodes`` capacity is a tiny dense solve
+        (see ``tiny_max_nodes``)."""
         return num_nodes <= self.tiny_max_nodes and self.uses_dense(num_nodes)
 
     def uses_dense(self, num_nodes: int) -> bool:
