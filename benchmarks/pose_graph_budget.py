@@ -37,9 +37,12 @@ would have to get faster.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
+import re
 import statistics
 import time
+from collections import Counter
 
 import _pinned  # (first: pins the process before jax is imported)
 
@@ -51,6 +54,7 @@ from jax import numpy as jnp  # noqa: E402
 
 from lexisg_jax.graph import stack_graphs  # noqa: E402
 from lexisg_jax.optim import OptimizerConfig, optimize  # noqa: E402
+from lexisg_jax.optim import api as optim_api  # noqa: E402
 from lexisg_jax.optim.api import _auto_plan  # noqa: E402
 from lexisg_jax.optim.levenberg_marquardt import _system, sanitize  # noqa: E402
 from lexisg_jax.optim.linear_solvers import solve_dense, solve_sparse  # noqa: E402
@@ -134,14 +138,122 @@ def _measure(name, graph, graphs, rounds, inner, target_factor, config):
     )
 
 
+_NOT_KERNELS = ("parameter", "get-tuple-element", "tuple", "constant", "bitcast")
+
+
+def _computations(hlo: str) -> dict:
+    """Optimised HLO text -> {computation name: its instruction lines}."""
+    out, name = {}, None
+    for line in hlo.split("\n"):
+        m = re.match(r"^(?:ENTRY )?%([\w.\-]+) \(.*\{ *$", line)
+        if m:
+            name = m.group(1)
+            out[name] = []
+        elif line.startswith("}"):
+            name = None
+        elif name is not None:
+            out[name].append(line)
+    return out
+
+
+def _kernels(lines) -> Counter:
+    """Kernels (thunks) among a computation's instructions, by kind."""
+    kinds = Counter()
+    for line in lines:
+        m = re.search(r"= (?:\([^=]*\)|\S+) ([\w\-]+)\(", line)
+        if not m or m.group(1) in _NOT_KERNELS:
+            continue
+        op = m.group(1)
+        if op == "custom-call":
+            op = re.search(r'custom_call_target="([^"]+)"', line).group(1)
+        kinds[op] += 1
+    return kinds
+
+
+def lm_iteration_kernels(graph, config) -> tuple[Counter, int]:
+    """Kernels in one LM iteration of the compiled single-graph solve: the top-level
+    instructions of the largest while body (the LM loop; the solve sits in a
+    conditional inside it, counted with it), and how many while loops are nested in
+    it (scatter-adds under the classic emitters: ~5 kernels per scattered block)."""
+    cfg, plan = _auto_plan(graph, config)
+    n = graph.node_mask.shape[-1]
+    if plan is not None:
+        emitters = "classic" if plan.num_steps > optim_api._CLASSIC_EMITTER_STEPS else "fusion"
+        if emitters == "classic" and plan.num_steps > optim_api._LONG_PLAN_STEPS:
+            emitters = "long"
+    else:
+        emitters = "classic" if cfg.uses_dense(n) and not cfg.uses_tiny(n) else "fusion"
+    hlo = optim_api._SOLVERS[False, emitters].lower(
+        cfg, optim_api._graph_leaves(graph), plan).compile().as_text()
+    comps = _computations(hlo)
+    bodies = [re.search(r"body=%([\w.\-]+)", ln).group(1) for lines in comps.values()
+              for ln in lines if " while(" in ln]
+    body = max(bodies, key=lambda b: len(comps[b]))
+    kinds = _kernels(comps[body])
+    for line in comps[body]:  # the solve's branch of the conditional
+        m = re.search(r"branch_computations=\{([^}]*)\}", line)
+        if m:
+            branch = max((b.strip().lstrip("%") for b in m.group(1).split(",")),
+                         key=lambda b: len(comps[b]))
+            kinds.update(_kernels(comps[branch]))
+    nested = kinds.pop("while", 0) + sum(
+        1 for line in comps[body] if " call(" in line and "while" in line)
+    return kinds, nested
+
+
+def _kernel_table(inputs, config) -> None:
+    print("| input | kernels per LM iteration | of which fusions | dots | LAPACK calls | copies | nested while loops |")
+    print("|---|---|---|---|---|---|---|")
+    for name, graph, cfg in inputs:
+        kinds, nested = lm_iteration_kernels(graph, cfg)
+        lapack = sum(v for k, v in kinds.items() if k.startswith("lapack"))
+        print(f"| {name} | {sum(kinds.values())} | {kinds['fusion']} | {kinds['dot']} "
+              f"| {lapack} | {kinds['copy']} | {nested} |", flush=True)
+
+
+def _iteration_slope(graph, config, rounds: int, inner: int = 20) -> str:
+    """Hot solve times capped at 1, 2 and 3 LM iterations (and an empty call), taking
+    turns: per-iteration cost (slope) against the rest of a call."""
+    cfgs = [dataclasses.replace(config, max_iterations=k) for k in (1, 2, 3)]
+    calls = [lambda c=c: optimize(graph, c, validate=False) for c in cfgs]
+    empty = jax.jit(lambda x: x + 1.0)
+    x = graph.poses.wxyz_xyz_logs
+    calls.append(lambda: empty(x))
+    for f in calls:
+        jax.block_until_ready(f())
+    t = [[] for _ in calls]
+    for r in range(rounds):
+        for k in list(range(len(calls)))[r % len(calls):] + list(range(len(calls)))[:r % len(calls)]:
+            for _ in range(inner):
+                t0 = time.perf_counter()
+                jax.block_until_ready(calls[k]())
+                t[k].append(time.perf_counter() - t0)
+    med = [1e3 * statistics.median(v) for v in t]
+    slope = (med[2] - med[0]) / 2
+    return (f"| {med[0]:.3f} | {med[1]:.3f} | {med[2]:.3f} | {slope:.3f} | "
+            f"{med[0] - slope:.3f} | {med[3]:.3f} |")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--batch", type=int, default=256)
     parser.add_argument("--files", action="store_true",
                         help="also parking-garage and sphere2500 (SE(3), target 2.0x)")
+    parser.add_argument("--kernels", action="store_true",
+                        help="only count the XLA kernels of one LM iteration per input")
     args = parser.parse_args(argv)
     config = OptimizerConfig()
+    if args.kernels:
+        g8 = random_room_graph(8, seed=0).graph
+        inputs = [("Sim(3) rooms 8", g8, config),
+                  ("Sim(3) rooms 8, classic emitters (tiny_max_nodes=0)", g8,
+                   OptimizerConfig(tiny_max_nodes=0))]
+        inputs += [(f"Sim(3) rooms {n}", random_room_graph(n, seed=0).graph, config)
+                   for n in (16, 32, 128)]
+        _kernel_table(inputs, config)
+        print(f"\n- jax {jax.__version__}")
+        return 0
     print(
         "| input | our solver | GTSAM iters | our iters | GTSAM ms | target ms "
         "| ours ms | 1 linearisation ms | 1 linear solve ms | empty call ms "
@@ -171,6 +283,11 @@ def main(argv=None) -> int:
             g = read_g2o(path)[0]
             print(_measure(f"SE(3) {fname}", g, None, args.rounds, 2, 2.0,
                            OptimizerConfig(mode="se3")), flush=True)
+    print()
+    print("Solve time against the LM iteration cap, Sim(3) rooms 8 (hot, ms):\n")
+    print("| 1 iteration | 2 | 3 | per iteration | rest of a call | empty call |")
+    print("|---|---|---|---|---|---|")
+    print(_iteration_slope(random_room_graph(8, seed=0).graph, config, args.rounds), flush=True)
     print()
     print(
         f"- {_pinned.description()}, jax {jax.__version__}, float64; "
