@@ -335,18 +335,17 @@ def test_one_compile_per_bucket():
     assert compiled() == after_first
 
 
+@pytest.mark.slow  # compiles an 8-slot program with the fusion emitters (~6 s)
 def test_tiny_graphs_compile_with_the_fusion_emitters_and_solve_as_the_classic_program():
-    """8-slot graphs (``tiny_max_nodes``) compile with the fusion emitters, whose
-    scatter-adds are single kernels; with the limit at 0 the same solve compiles with
-    the classic ones (scatter loops). Same arithmetic: equal to rounding."""
+    """With ``tiny_max_nodes`` covering it, an 8-slot graph compiles with the fusion
+    emitters (scatter-adds as single kernels); by default with the classic ones
+    (scatter loops). Same arithmetic: equal to rounding."""
     fusion, classic = optim_api._SOLVERS[False, "fusion"], optim_api._SOLVERS[False, "classic"]
     g = _graph(8, 3).graph
+    plain, info_plain = optimize(g)
     before = (fusion._cache_size(), classic._cache_size())
-    tiny, info_tiny = optimize(g)
-    after_tiny = (fusion._cache_size(), classic._cache_size())
-    assert after_tiny[1] == before[1]  # nothing compiled with the classic emitters
-    plain, info_plain = optimize(g, OptimizerConfig(tiny_max_nodes=0))
-    assert (fusion._cache_size(), classic._cache_size())[0] == after_tiny[0]
+    tiny, info_tiny = optimize(g, OptimizerConfig(tiny_max_nodes=16))
+    assert (fusion._cache_size(), classic._cache_size()) == (before[0] + 1, before[1])
     assert int(info_tiny.iterations) == int(info_plain.iterations) >= 2
     assert _rel(info_tiny.final_cost, info_plain.final_cost) < 1e-9
     onp.testing.assert_allclose(

@@ -272,12 +272,12 @@ def optimize(
             f"plan: made for {plan.num_nodes} node slots of {plan.block} dof, the graph has "
             f"{n} slots of {block_size(config)} dof"
         )
-    # Dense single-graph programs above ``tiny_max_nodes`` slots use the classic
-    # emitters: compile CPU time 27-40 % lower (64 slots, the mapper's graph: 9.2 ->
-    # 6.8 s) for about the same run time (64 slots: median 20.2 vs 17.9 ms per solve).
-    # Tiny ones keep the fusion emitters, which emit a scatter-add as one kernel where
-    # the classic ones loop over the blocks, ~5 kernels per block (8 rooms: ~600
-    # instead of ~1,900 kernels per solve, warm 0.44 -> 0.38 ms; compile +0.7 s).
+    # Dense single-graph programs use the classic emitters: compile CPU time 27-40 %
+    # lower (64 slots, the mapper's graph: 9.2 -> 6.8 s) for about the same run time
+    # (64 slots: median 20.2 vs 17.9 ms per solve). At most ``tiny_max_nodes`` slots
+    # (opt-in) keep the fusion emitters, which emit a scatter-add as one kernel where
+    # the classic ones loop over the blocks (8 and 16 rooms: 3-8 % faster warm solves
+    # for ~2 s more compile per program; see ``OptimizerConfig.tiny_max_nodes``).
     # Compiler options exist only on a top-level jit: under a transform of the caller's
     # (traced graph) the caller's compilation applies.
     if traced:

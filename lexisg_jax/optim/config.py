@@ -93,13 +93,17 @@ class OptimizerConfig:
         Gauss-Newton steps on the rotation-only cost after the chordal relaxation's
         rotations (``init="chordal"``; 0: the relaxation's rotations as they are).
     tiny_max_nodes
-        Single graphs of at most this many node slots that are solved densely (the
-        8- and 16-slot capacity buckets by default; 0: none) compile with XLA's fusion
-        emitters, which run a scatter-add as one kernel where the classic emitters
-        (kept for larger dense graphs: shorter compiles) run a while loop of about five
-        kernels per block. At 8 rooms that is ~600 instead of ~1,900 kernels per solve
-        (warm 0.44 -> 0.38 ms on the 2-core development CPU) for ~0.7 s more compile.
-        The arithmetic is the same: results equal to rounding.
+        Single graphs of at most this many node slots that are solved densely
+        compile with XLA's fusion emitters instead of the classic ones (0, the
+        default: none; 16 covers the 8- and 16-slot capacity buckets). The fusion
+        emitters run a scatter-add as one kernel where the classic ones run a while
+        loop of about five kernels per block: at 8 rooms one LM iteration is 142
+        kernels instead of 144 plus five nested loops (~600 instead of ~1,900 kernel
+        runs per solve). Measured on the 2-core development CPU (pinned, interleaved
+        with GTSAM): warm solves 3-8 % faster at 8 rooms and ~7 % at 16, for 1.7-2.5 s
+        more compile CPU per program (3.4-4.1 -> 5.5-5.9 s); worth it for a process
+        that solves many tiny graphs of one shape. Same arithmetic: results equal to
+        rounding.
     """
 
     max_iterations: int = 100
@@ -125,7 +129,7 @@ class OptimizerConfig:
     min_model_fidelity: float = 1e-3
     init: str = "odometry"
     chordal_rotation_steps: int = 1
-    tiny_max_nodes: int = 16
+    tiny_max_nodes: int = 0
 
     def __post_init__(self) -> None:
         from ..errors import LexisgError
