@@ -219,6 +219,10 @@ def main(argv=None) -> int:
         notes.append(f"validate {n} rooms: {r['validate'] * 1e3:.2f} ms; sparse plan "
                      f"{r['plan'] * 1e3:.1f} ms")
         print(lines[-1], flush=True)
+        if n == 8:  # the opt-in tiny-graph compile (fusion emitters), same graph
+            r = _time_pair(s.graph, OptimizerConfig(tiny_max_nodes=16), "sim3", args.repeats)
+            lines.append(_row("Sim(3) rooms 8, tiny_max_nodes=16", n, s.num_edges, r))
+            print(lines[-1], flush=True)
 
     b = _batch(256, 32, sim3, 3 if not args.quick else 2)
     per_ours = b["ours"] / 256

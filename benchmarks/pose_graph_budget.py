@@ -246,11 +246,13 @@ def main(argv=None) -> int:
     config = OptimizerConfig()
     if args.kernels:
         g8 = random_room_graph(8, seed=0).graph
-        inputs = [("Sim(3) rooms 8", g8, config),
-                  ("Sim(3) rooms 8, classic emitters (tiny_max_nodes=0)", g8,
-                   OptimizerConfig(tiny_max_nodes=0))]
-        inputs += [(f"Sim(3) rooms {n}", random_room_graph(n, seed=0).graph, config)
-                   for n in (16, 32, 128)]
+        tiny = OptimizerConfig(tiny_max_nodes=16)
+        inputs = []
+        for n in (8, 16, 32, 128):
+            g = random_room_graph(n, seed=0).graph
+            inputs.append((f"Sim(3) rooms {n}", g, config))
+            if n <= 16:
+                inputs.append((f"Sim(3) rooms {n}, tiny_max_nodes=16 (fusion emitters)", g, tiny))
         _kernel_table(inputs, config)
         print(f"\n- jax {jax.__version__}")
         return 0
