@@ -57,10 +57,10 @@ def _child(rooms: int, slots: int, runs: int) -> None:
     for _ in range(runs):  # interleaved, so both see the same load
         for name, fn in compiled.items():
             c0 = time.process_time()
-            params, info = jax.block_until_ready(fn(graph, None))
+            params, info = jax.block_until_ready(fn(_graph_leaves(graph), None))
             times[name].append(time.process_time() - c0)
     for name, fn in compiled.items():
-        params, info = fn(graph, None)
+        params, info = fn(_graph_leaves(graph), None)
         out[name].update(run_cpu_ms=1e3 * statistics.median(times[name]), iterations=int(info.iterations),
                          final_cost=float(info.final_cost))
     print("CHILD_JSON " + json.dumps(out))
