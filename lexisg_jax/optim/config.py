@@ -99,11 +99,11 @@ class OptimizerConfig:
         emitters run a scatter-add as one kernel where the classic ones run a while
         loop of about five kernels per block: at 8 rooms one LM iteration is 142
         kernels instead of 144 plus five nested loops (~600 instead of ~1,900 kernel
-        runs per solve). Measured on the 2-core development CPU (pinned, interleaved
-        with GTSAM): warm solves 3-8 % faster at 8 rooms and ~7 % at 16, for 1.7-2.5 s
-        more compile CPU per program (3.4-4.1 -> 5.5-5.9 s); worth it for a process
-        that solves many tiny graphs of one shape. Same arithmetic: results equal to
-        rounding.
+        runs per solve). On the 2-core development CPU (pinned, in a rotating A/B with
+        GTSAM between calls) warm solves were 3-8 % faster at 8 rooms and ~7 % at 16,
+        for 1.7-2.5 s more compile CPU per program (3.4-4.1 -> 5.5-5.9 s): for a
+        process that solves many tiny graphs of one shape. Same arithmetic: results
+        equal to rounding.
     """
 
     max_iterations: int = 100
