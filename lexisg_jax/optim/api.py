@@ -50,7 +50,7 @@ def _is_batched(graph: RoomPoseGraph) -> bool:
 def _graph_leaves(graph: RoomPoseGraph) -> tuple:
     """The graph's nine arrays, read by attribute: the compiled solvers take these
     instead of the graph, because jax's flattening of the nested dataclasses (on every
-    call, for the jit's arguments) costs ~10 us of a ~0.4 ms 8-room solve."""
+    call, for the jit's arguments) costs up to ~10 us of a ~0.4 ms 8-room solve."""
     e = graph.edges
     return (graph.poses.wxyz_xyz_logs, graph.node_mask, graph.anchor, e.i, e.j, e.kind,
             e.measured.wxyz_xyz_logs, e.sqrt_info, e.valid)
