@@ -126,6 +126,23 @@ class RoomLog:
         finally:
             self.seconds["pairs"] += time.perf_counter() - t0
 
+    def __getattr__(self, name: str) -> Any:
+        """The inner front end's optional capabilities (``relative_rotation`` of a
+        :class:`~lexisg_jax.protocols.TurnEstimator`, timed with the pairs), so the
+        mapper sees what the unwrapped front end offers."""
+        inner = self.__dict__.get("_inner")
+        if name != "relative_rotation" or inner is None:
+            raise AttributeError(name)
+        method = getattr(inner, name)
+
+        def timed(images_p, images_q):
+            t0 = time.perf_counter()
+            try:
+                return method(images_p, images_q)
+            finally:
+                self.seconds["pairs"] += time.perf_counter() - t0
+        return timed
+
 
 class CueLog:
     """Wraps a cue encoder: wall seconds spent encoding."""
