@@ -202,6 +202,43 @@ def test_cli_optimize_chordal_certify_prints_the_certificate(capsys, tmp_path):
     assert float(m.group(3)) == pytest.approx(float(want.objective), rel=1e-6)
 
 
+def test_cli_certify_computes_one_certificate_per_solve(capsys, tmp_path, monkeypatch):
+    # An uncertified answer on a graph whose Q fits densely: its staircase bound comes
+    # with the one certificate, not from a second certify of the same solve.
+    import lexisg_jax.optim as optim
+    from lexisg_jax.cli import EXIT_OK, main
+    from lexisg_jax.optim import Certificate
+    from lexisg_jax.io.g2o import write_g2o
+
+    _, start = _ring(noise=0.02)
+    src = tmp_path / "ring.g2o"
+    write_g2o(src, start)
+    calls = []
+    fields = {f.name: jnp.asarray(0.0) for f in dataclasses.fields(Certificate)}
+    fields.update(certified=jnp.asarray(False), sdp_certified=jnp.asarray(True),
+                  sdp_rank=jnp.asarray(4), lower_bound=jnp.asarray(38.25))
+    fake = Certificate(**fields)
+    monkeypatch.setattr(optim, "certify", lambda g, s, **kw: calls.append(kw) or fake)
+    assert main(["optimize", str(src), "--certify", "--out", str(tmp_path / "o.g2o")]) == EXIT_OK
+    assert calls == [{"bound": "staircase"}]
+    text = capsys.readouterr().out
+    assert "NOT certified" in text
+    assert ("lower bound on the global optimum of the SE-Sync objective 38.25 (SDP value by "
+            "the Riemannian staircase at rank 4, the SDP optimum)") in text
+
+
+def test_staircase_of_a_certified_answer_stops_at_rank_3_before_it_starts(monkeypatch):
+    from lexisg_jax.optim import relaxation
+
+    truth, _ = _ring(noise=0.02)
+    dual = lexisg_jax.certify(truth)
+    monkeypatch.setattr(relaxation, "staircase", lambda *a, **k: pytest.fail("staircase ran"))
+    stair = lexisg_jax.certify(truth, bound="staircase")
+    assert bool(stair.certified) and bool(stair.sdp_certified) and int(stair.sdp_rank) == 3
+    assert float(stair.sdp_value) == float(stair.objective) == float(dual.objective)
+    assert float(stair.lower_bound) == float(dual.lower_bound)
+
+
 @pytest.mark.slow  # jax.hessian's compile: 174 s at load 20 (the ring test beside it 102 s)
 def test_newton_blocks_of_the_refinement_equal_the_hessian_of_f():
     # The refinement's Newton step: Gauss-Newton's blocks plus the residual-curvature
@@ -254,13 +291,20 @@ def test_dual_bound_is_below_the_certified_optimum_and_equals_it_where_certified
 
 
 @pytest.mark.slow  # the staircase's trust-region program compiles (~8 s on the shared VM)
-def test_staircase_reaches_the_certified_optimum_from_a_local_minimum():
+def test_staircase_reaches_the_certified_optimum_from_a_local_minimum(monkeypatch):
     # Tight: the truth's basin is certified; from the winding minimum (not certified)
     # the staircase climbs in rank and ends at the same value, the SDP optimum.
+    from lexisg_jax.optim import relaxation
+
     truth, start = _ring(noise=0.02)
     ok = lexisg_jax.certify(truth)
     dual = lexisg_jax.certify(truth, start)
+    eighs = []
+    real = relaxation._min_eig
+    monkeypatch.setattr(relaxation, "_min_eig", lambda q, y: eighs.append(1) or real(q, y))
     stair = lexisg_jax.certify(truth, start, bound="staircase")
+    # rank 3 starts at the verified (critical) point: the certificate's eigenpair is used
+    assert len(eighs) == int(stair.sdp_rank) - 3
     assert bool(ok.certified) and not bool(stair.certified)
     assert float(ok.lower_bound) == pytest.approx(float(ok.objective), rel=1e-9)
     assert float(ok.lower_bound) <= float(ok.objective)

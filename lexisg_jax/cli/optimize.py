@@ -57,35 +57,33 @@ def cmd_optimize(args: argparse.Namespace) -> int:
            f"({int(info.iterations)} iterations, {'converged' if bool(info.converged) else 'not converged'}, {seconds:.2f} s)")
     if args.certify:
         from ..optim import certify
+        from ..optim.certificate import _DENSE_MAX_NODES
 
+        # One certificate per solve. Where Q fits densely it carries the staircase's
+        # bound, which costs nothing more where the answer is certified.
+        staircase = int(jax.numpy.sum(graph.node_mask)) <= _DENSE_MAX_NODES
         t0 = time.perf_counter()
-        cert = jax.block_until_ready(certify(graph, solved))
+        cert = jax.block_until_ready(
+            certify(graph, solved, bound="staircase" if staircase else "dual"))
         _print(f"certificate: {'certified global optimum' if bool(cert.certified) else 'NOT certified'}"
                f" (min eigenvalue {float(cert.min_eigenvalue):.3e}, off the null space "
                f"{float(cert.eigengap):.3e}, tolerance {float(cert.eta):.1e}); SE-Sync objective "
                f"{float(cert.objective):.10g} (at the solution {float(cert.objective_at_solution):.10g}), "
                f"{time.perf_counter() - t0:.2f} s")
         if not bool(cert.certified):
-            _print_bound(graph, solved, cert)
+            _print_bound(cert, staircase)
     _print(f"wrote {args.output}")
     return EXIT_OK
 
 
-def _print_bound(graph, solved, cert) -> None:
+def _print_bound(cert, staircase: bool) -> None:
     """The proven lower bound on the global optimum of an uncertified answer: the SDP
-    value by the Riemannian staircase where ``Q`` fits densely, else the dual bound."""
-    import jax
-
-    from ..optim import certify
-    from ..optim.certificate import _DENSE_MAX_NODES
-
+    value by the Riemannian staircase where ``Q`` fits densely (``staircase``), else the
+    dual bound."""
     how = "dual bound of the certificate matrix"
-    if int(jax.numpy.sum(graph.node_mask)) <= _DENSE_MAX_NODES:
-        t0 = time.perf_counter()
-        cert = jax.block_until_ready(certify(graph, solved, bound="staircase"))
-        how = (f"SDP value by the Riemannian staircase at rank {int(cert.sdp_rank)}"
-               + ("" if bool(cert.sdp_certified) else ", not at the SDP optimum")
-               + f", {time.perf_counter() - t0:.2f} s")
+    if staircase:
+        how = (f"SDP value by the Riemannian staircase at rank {int(cert.sdp_rank)}, "
+               + ("the SDP optimum" if bool(cert.sdp_certified) else "not at the SDP optimum"))
     _print(f"proven lower bound on the global optimum of the SE-Sync objective "
            f"{float(cert.lower_bound):.10g} ({how}); the solution's objective is "
            f"{float(cert.gap):.3e} relative above it")

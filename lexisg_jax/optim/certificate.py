@@ -116,7 +116,8 @@ class Certificate:
     ``f`` is proven to be within this fraction of ``f*``."""
     sdp_value: jax.Array
     """``()`` the staircase's ``F`` at its last critical point (the SDP value when
-    ``sdp_certified``); NaN unless ``bound="staircase"``."""
+    ``sdp_certified``; ``objective`` when ``certified``: the staircase stops at rank 3
+    before it starts); NaN unless ``bound="staircase"``."""
     sdp_rank: jax.Array
     """``()`` the rank at which the staircase stopped (0 unless ``bound="staircase"``)."""
     sdp_certified: jax.Array
@@ -255,14 +256,12 @@ def _dense_q(d, tr, rr):
 
 @jax.jit
 def _verify_dense(rot, q, lam_blocks):
-    """The smallest eigenvalue of ``S = Q - SymBlockDiag(Lambda)``, and the smallest off
-    the null space ``R^T``."""
-    n = rot.shape[0]
-    blk = jnp.zeros((n, 3, n, 3), q.dtype).at[jnp.arange(n), :, jnp.arange(n), :].set(lam_blocks)
-    evals, evecs = jnp.linalg.eigh(q - blk.reshape(3 * n, 3 * n))
+    """The smallest eigenvalue of ``S = Q - SymBlockDiag(Lambda)``, the smallest off
+    the null space ``R^T``, and the smallest one's unit eigenvector."""
+    evals, evecs = relaxation.certificate_eigh(q, lam_blocks)
     q0 = jnp.linalg.qr(_null_space(rot))[0]
     off_null = jnp.sum((q0.T @ evecs) ** 2, axis=0) < 0.5
-    return evals[0], jnp.min(jnp.where(off_null, evals, jnp.inf))
+    return evals[0], jnp.min(jnp.where(off_null, evals, jnp.inf)), evecs[:, 0]
 
 
 def _null_space(rot):
@@ -319,7 +318,8 @@ def certify(graph: RoomPoseGraph, solution: RoomPoseGraph | Sim3 | None = None, 
     live nodes). ``bound``: how ``lower_bound`` is proven, ``"dual"`` (the certificate
     matrix's eigenvalue; no extra work) or ``"staircase"`` (SE-Sync's SDP value by the
     Riemannian staircase up to rank ``max_rank``; dense ``Q``, at most 400 live nodes;
-    seconds on graphs of a hundred poses once compiled). Host-side (not jittable): it
+    seconds on graphs of a hundred poses once compiled; no extra work where the answer
+    is certified, whose dual bound is the SDP value already). Host-side (not jittable): it
     validates the graph, plans the sparse
     structure and iterates Gauss-Newton on ``f`` until its gradient is below ``1e-10``
     times the largest weighted degree (``sum kappa + sum tau``) or ``f`` stops decreasing. Raises
@@ -366,7 +366,7 @@ def certify(graph: RoomPoseGraph, solution: RoomPoseGraph | Sim3 | None = None, 
     eta = tolerance * scale
     if dense:
         q = _dense_q(data, *_dense_indices(n, d.anchor))
-        min_eig, gap = _verify_dense(rot, q, lam_blocks)
+        min_eig, gap, min_vec = _verify_dense(rot, q, lam_blocks)
         certified = bool(min_eig >= -eta)
     else:
         plan4 = sparse_cholesky.plan_sparse(_structure(n + 1, d.i, d.j, n), 4)
@@ -387,9 +387,13 @@ def certify(graph: RoomPoseGraph, solution: RoomPoseGraph | Sim3 | None = None, 
     # the dual bound of Lambda(R*): tr(Lambda) = f, tr(Z) = 3n; and f >= 0 (Q >= 0)
     lower = max(f + 3 * n * min(0.0, float(min_eig)), 0.0)
     sdp = SimpleNamespace(value=onp.nan, rank=0, certified=False)
-    if bound == "staircase":
+    if bound == "staircase" and certified:
+        # S(R*) >= -eta I is the SDP's certificate at rank 3 already: f is its value
+        # to within 3n eta and the dual bound is the staircase's; nothing to climb.
+        sdp = SimpleNamespace(value=f, rank=3, certified=True)
+    elif bound == "staircase":
         sdp = relaxation.staircase(q, rot, eta, 1e-10 * (scale + tscale) * onp.sqrt(n),
-                                   max_rank=max_rank)
+                                   max_rank=max_rank, start=(min_eig, min_vec))
         lower = max(lower, sdp.bound)
     f_sol = float(f_sol)
     return Certificate(

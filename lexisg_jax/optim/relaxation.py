@@ -167,21 +167,32 @@ def _fval(q, y):
 
 
 @jax.jit
-def _min_eig(q, y):
-    """Smallest eigenvalue of ``S(Y) = Q - Lambda(Y)`` and its unit eigenvector."""
-    lam = _lambda(y, y @ q)
+def certificate_eigh(q, lam):
+    """Eigenvalues (ascending) and unit eigenvectors (columns) of the certificate matrix
+    ``S = Q - Lambda`` with ``Lambda`` block-diagonal, blocks ``lam`` ``(n, 3, 3)``:
+    the dense test of :func:`~lexisg_jax.optim.certify` and of each rank here."""
     n = lam.shape[0]
     blk = jnp.zeros((n, 3, n, 3), q.dtype).at[jnp.arange(n), :, jnp.arange(n), :].set(lam)
-    evals, evecs = jnp.linalg.eigh(q - blk.reshape(3 * n, 3 * n))
+    return jnp.linalg.eigh(q - blk.reshape(3 * n, 3 * n))
+
+
+@jax.jit
+def _min_eig(q, y):
+    """Smallest eigenvalue of ``S(Y) = Q - Lambda(Y)`` and its unit eigenvector."""
+    evals, evecs = certificate_eigh(q, _lambda(y, y @ q))
     return evals[0], evecs[:, 0]
 
 
 _retract_jit = jax.jit(_retract)
 
 
-def staircase(q, rot, eta: float, gtol: float, max_rank: int = 10):
+def staircase(q, rot, eta: float, gtol: float, max_rank: int = 10, start=None):
     """The Riemannian staircase (module docstring) on the dense ``Q`` ``(3n, 3n)`` from
     the rank-3 point ``rot`` ``(n, 3, 3)`` (``Y_i = R_i``), ranks ``3 .. max_rank``.
+
+    ``start``: ``(min_eigenvalue, eigenvector)`` of ``S`` at ``rot`` where already known
+    (:func:`~lexisg_jax.optim.certify` has them): used at rank 3 when the trust region
+    leaves ``rot`` where it is (a critical point), instead of a second ``eigh``.
 
     Returns a namespace: ``y`` (the last rank's point, ``(max_rank, 3n)``, rows from
     ``rank`` on zero), ``value`` (``F`` at the last rank's critical point),
@@ -199,7 +210,7 @@ def staircase(q, rot, eta: float, gtol: float, max_rank: int = 10):
     for r in range(3, p + 1):
         y, f, gnorm, k = _rtr(q, y, jnp.asarray(rows < r), gtol)
         iters += int(k)
-        lmin, v = _min_eig(q, y)
+        lmin, v = start if (r == 3 and start is not None and int(k) == 0) else _min_eig(q, y)
         f, lmin = float(f), float(lmin)
         best = max(best, f + 3 * n * min(0.0, lmin))
         certified = lmin >= -eta
