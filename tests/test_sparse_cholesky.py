@@ -250,6 +250,28 @@ def test_batch_plan_under_your_own_vmap_equals_the_stacked_solve():
     assert OptimizerConfig().for_batch(plannable=False).uses_dense(32)
 
 
+def test_batch_plan_is_found_by_identity_like_a_single_graph_plan(monkeypatch):
+    from lexisg_jax.optim import api, batch_plan
+
+    graphs = [random_room_graph(n, seed=50 + n, node_capacity=8, edge_capacity=16).graph
+              for n in (5, 8, 7)]
+    stacked = stack_graphs(graphs)
+    cfg = OptimizerConfig(dense_max_dof=0, batch_dense_max_dof=0)
+    bp = batch_plan(stacked, cfg)
+    hashed = []
+    real = api._structure_key
+    monkeypatch.setattr(api, "_structure_key", lambda g, b: hashed.append(b) or real(g, b))
+    moved = jdc.replace(stacked, poses=Sim3(stacked.poses.wxyz_xyz_logs + 0.0))
+    assert batch_plan(stacked, cfg) is bp and batch_plan(moved, cfg) is bp
+    assert hashed == []  # the same structure arrays: found by identity, not hashed again
+    copy = jax.tree_util.tree_map(lambda x: jnp.array(x, copy=True), stacked)
+    assert batch_plan(copy, cfg) is bp  # new arrays of the same structure: by content
+    assert len(hashed) == 1
+    assert batch_plan(copy, cfg) is bp and len(hashed) == 1  # and now by identity
+    # The stack's per-graph plan of the same arrays and block is another entry.
+    assert isinstance(sparse_plan(stacked, cfg), sc.SparsePlan)
+
+
 def test_plan_for_another_shape_is_refused():
     small = random_room_graph(8, seed=0).graph
     big = random_room_graph(40, seed=0).graph

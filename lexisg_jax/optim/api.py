@@ -131,13 +131,18 @@ def _structure_key(graph: RoomPoseGraph, block: int) -> bytes:
 _IDENTITY_CACHE = IdentityCache(_PLAN_CACHE_SIZE)
 
 
-def _plan_of(graph: RoomPoseGraph, block: int) -> SparsePlan:
-    """The (cached) sparse plan of ``graph``'s structure with ``block x block`` blocks."""
+def _plan_of(graph: RoomPoseGraph, block: int, batch: bool = False) -> SparsePlan | BatchPlan:
+    """The (cached) sparse plan of ``graph``'s structure with ``block x block`` blocks:
+    looked up by identity, then by content, made if new; ``batch``: the one
+    block-diagonal plan of a stack (:func:`batch_plan`)."""
     arrays = structure_arrays(graph)
-    plan = _IDENTITY_CACHE.get(block, arrays)
+    tag = ("batch", block) if batch else block
+    plan = _IDENTITY_CACHE.get(tag, arrays)
     if plan is None:
-        plan = _cached(_structure_key(graph, block), lambda: plan_sparse(graph, block))
-        _IDENTITY_CACHE.put(block, arrays, plan)
+        make = plan_batch if batch else plan_sparse
+        key = (b"batch" if batch else b"") + _structure_key(graph, block)
+        plan = _cached(key, lambda: make(graph, block))
+        _IDENTITY_CACHE.put(tag, arrays, plan)
     return plan
 
 
@@ -181,8 +186,7 @@ def batch_plan(graph: RoomPoseGraph, config: OptimizerConfig | None = None) -> B
     config = OptimizerConfig() if config is None else config
     if not _is_batched(graph):
         raise LexisgError("graph: batch_plan needs a stacked graph (use sparse_plan for one)")
-    nb = block_size(config)
-    return _cached(b"batch" + _structure_key(graph, nb), lambda: plan_batch(graph, nb))
+    return _plan_of(graph, block_size(config), batch=True)
 
 
 def _auto_plan(graph: RoomPoseGraph, config: OptimizerConfig, plan=None,
