@@ -15,7 +15,7 @@ import pytest
 from jax import numpy as jnp
 
 from lexisg_jax import LexisgError
-from lexisg_jax.graph import RoomPoseGraph, make_room_graph, pad_graph, stack_graphs
+from lexisg_jax.graph import make_room_graph, pad_graph, stack_graphs
 from lexisg_jax.optim import OptimizerConfig, cost, optimize
 from lexisg_jax.optim import api as optim_api
 from lexisg_jax.optim import lean_sim3 as L
@@ -254,6 +254,26 @@ def test_bad_graphs_raise_before_solving():
     # A stack is checked graph by graph.
     with pytest.raises(LexisgError):
         optimize(stack_graphs([g, _replace_pose(g, 2, [1.0, 0, 0, 0, onp.nan, 0, 0, 0])]))
+
+
+def test_validation_is_skipped_under_jit_and_vmap_and_raises_a_field_error_outside():
+    g, h = _graph(6, 0).graph, _graph(6, 1).graph
+    solved, _ = optimize(g)
+    jitted = jax.jit(lambda x: optimize(x)[0].poses.wxyz_xyz_logs)(g)
+    onp.testing.assert_allclose(onp.asarray(jitted), onp.asarray(solved.poses.wxyz_xyz_logs),
+                                atol=1e-9)
+    stacked = stack_graphs([g, h])
+    mapped = jax.vmap(lambda x: optimize(x)[1].final_cost)(stacked)
+    want = [float(optimize(x)[1].final_cost) for x in (g, h)]
+    onp.testing.assert_allclose(onp.asarray(mapped), want, rtol=1e-8)
+    # The edge's check itself passes tracers by (there are no values to check) ...
+    assert jax.eval_shape(lambda x: optim_api._validate(x) or x.node_mask, g).shape == (8,)
+    # ... and names the field and index of bad values outside a transform.
+    bad = _replace_pose(g, 2, [1.0, 0, 0, 0, onp.nan, 0, 0, 0])
+    with pytest.raises(LexisgError, match=r"poses\[2, 4\]: not finite"):
+        optim_api._validate(bad)
+    with pytest.raises(LexisgError, match=r"poses\[2, 4\]: not finite"):
+        optimize(bad)
 
 
 def test_unvalidated_nan_reports_status_instead_of_silent_nan():

@@ -205,8 +205,12 @@ def _auto_plan(graph: RoomPoseGraph, config: OptimizerConfig, plan=None,
     return config, plan
 
 
-def _validate(graph: RoomPoseGraph) -> None:
-    """Host-side checks of an untraced graph (every graph of a stack)."""
+def _validate(graph: RoomPoseGraph, traced: bool | None = None) -> None:
+    """Host-side checks of an untraced graph (every graph of a stack); skipped when any
+    of its arrays is a tracer (under ``jit``/``vmap``/``grad`` there are no values to
+    check). ``traced``: that answer where the caller has it already."""
+    if is_traced(graph) if traced is None else traced:
+        return
     if _is_batched(graph):
         for k in range(graph.poses.wxyz_xyz_logs.shape[0]):
             # slices are new arrays every call: checked, not remembered
@@ -259,8 +263,8 @@ def optimize(
     leaves = _graph_leaves(graph)
     traced = _any_tracer(leaves)
     structure_known = not (traced and is_traced(*structure_arrays(graph)))
-    if validate and not traced:
-        _validate(graph)
+    if validate:
+        _validate(graph, traced)
     batched = _is_batched(graph)
     if isinstance(plan, BatchPlan) and not traced:
         stack = graph.node_mask.shape[0] if batched else 1
