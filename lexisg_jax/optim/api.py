@@ -131,13 +131,18 @@ def _structure_key(graph: RoomPoseGraph, block: int) -> bytes:
 _IDENTITY_CACHE = IdentityCache(_PLAN_CACHE_SIZE)
 
 
-def _plan_of(graph: RoomPoseGraph, block: int) -> SparsePlan:
-    """The (cached) sparse plan of ``graph``'s structure with ``block x block`` blocks."""
+def _plan_of(graph: RoomPoseGraph, block: int, batch: bool = False) -> SparsePlan | BatchPlan:
+    """The (cached) sparse plan of ``graph``'s structure with ``block x block`` blocks:
+    looked up by identity, then by content, made if new; ``batch``: the one
+    block-diagonal plan of a stack (:func:`batch_plan`)."""
     arrays = structure_arrays(graph)
-    plan = _IDENTITY_CACHE.get(block, arrays)
+    tag = ("batch", block) if batch else block
+    plan = _IDENTITY_CACHE.get(tag, arrays)
     if plan is None:
-        plan = _cached(_structure_key(graph, block), lambda: plan_sparse(graph, block))
-        _IDENTITY_CACHE.put(block, arrays, plan)
+        make = plan_batch if batch else plan_sparse
+        key = (b"batch" if batch else b"") + _structure_key(graph, block)
+        plan = _cached(key, lambda: make(graph, block))
+        _IDENTITY_CACHE.put(tag, arrays, plan)
     return plan
 
 
@@ -181,8 +186,7 @@ def batch_plan(graph: RoomPoseGraph, config: OptimizerConfig | None = None) -> B
     config = OptimizerConfig() if config is None else config
     if not _is_batched(graph):
         raise LexisgError("graph: batch_plan needs a stacked graph (use sparse_plan for one)")
-    nb = block_size(config)
-    return _cached(b"batch" + _structure_key(graph, nb), lambda: plan_batch(graph, nb))
+    return _plan_of(graph, block_size(config), batch=True)
 
 
 def _auto_plan(graph: RoomPoseGraph, config: OptimizerConfig, plan=None,
@@ -201,8 +205,12 @@ def _auto_plan(graph: RoomPoseGraph, config: OptimizerConfig, plan=None,
     return config, plan
 
 
-def _validate(graph: RoomPoseGraph) -> None:
-    """Host-side checks of an untraced graph (every graph of a stack)."""
+def _validate(graph: RoomPoseGraph, traced: bool | None = None) -> None:
+    """Host-side checks of an untraced graph (every graph of a stack); skipped when any
+    of its arrays is a tracer (under ``jit``/``vmap``/``grad`` there are no values to
+    check). ``traced``: that answer where the caller has it already."""
+    if is_traced(graph) if traced is None else traced:
+        return
     if _is_batched(graph):
         for k in range(graph.poses.wxyz_xyz_logs.shape[0]):
             # slices are new arrays every call: checked, not remembered
@@ -255,8 +263,8 @@ def optimize(
     leaves = _graph_leaves(graph)
     traced = _any_tracer(leaves)
     structure_known = not (traced and is_traced(*structure_arrays(graph)))
-    if validate and not traced:
-        _validate(graph)
+    if validate:
+        _validate(graph, traced)
     batched = _is_batched(graph)
     if isinstance(plan, BatchPlan) and not traced:
         stack = graph.node_mask.shape[0] if batched else 1
