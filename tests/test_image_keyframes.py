@@ -179,6 +179,61 @@ def test_a_frame_with_too_few_model_points_for_pnp_registers_by_its_essential_ma
     assert _two_view_pose(res, 1, {4: m}, {4: kp2pt[0]}, K, opts, 15) is None
 
 
+def _matched_pairs(monkeypatch, res):
+    """Record the ordered frame pairs ``register_remaining`` matches (by descriptor identity)."""
+    import models.image.keyframes as keyframes
+
+    inner, calls = keyframes.match_descriptors, []
+    owner = {id(d): k for k, d in enumerate(res.descriptors)}
+
+    def counting(da, db, ratio):
+        calls.append((owner[id(da)], owner[id(db)]))
+        return inner(da, db, ratio)
+
+    monkeypatch.setattr(keyframes, "match_descriptors", counting)
+    return calls
+
+
+@pytest.mark.parametrize("with_points", [0, 200])
+def test_each_frame_pair_is_matched_once_per_registration(monkeypatch, with_points):
+    """A frame that moved: the pure rotation is refused, then PnP against 200 model points
+    registers it (and its neighbour's turn checks the pose), or with no points nothing
+    does, over every sweep and the rotation bridge; each ordered pair is matched once."""
+    import dataclasses
+
+    res, T1, _, _ = _stepped_pair([0.5, 0.03, 0.15], 6.0, with_points=with_points)
+    res = dataclasses.replace(res, obs_frame=np.zeros(with_points, np.int64), obs_point=np.arange(with_points),
+                              obs_xy=res.keypoints[0][:with_points], obs_kp=np.arange(with_points))
+    calls = _matched_pairs(monkeypatch, res)
+    counts = {"pnp": 0, "rotation": 0}
+    out = register_remaining(res, np.zeros((2, 240, 320, 3), np.uint8), SfmOptions(), KeyframeOptions(), counts,
+                             rotation_first=True)
+    assert sorted(calls) == [(0, 1), (1, 0)]
+    assert counts == ({"pnp": 1, "rotation": 0} if with_points else {"pnp": 0, "rotation": 0})
+    assert bool(out.registered[1]) == bool(with_points)
+    if with_points:
+        np.testing.assert_allclose(out.cam_to_world[1][:3, 3], T1[:3, 3], atol=0.02)
+
+
+def test_the_pure_rotation_test_passes_a_turn_and_fails_each_threshold():
+    from models.image.motion import is_pure_rotation
+
+    resid = np.r_[np.linspace(0.1, 1.1, 90), np.full(10, 20.0)]  # inliers: median 0.6 px, p90 1.0 px
+    rng = np.random.default_rng(0)
+    resid = resid[rng.permutation(len(resid))]
+    ok = dict(inlier_px=4.0, share=0.7, median_px=1.0, p90_px=2.0, min_inliers=90)
+    assert is_pure_rotation(resid, **ok)
+    assert not is_pure_rotation(resid, **{**ok, "share": 0.95})  # 90 % inliers
+    assert not is_pure_rotation(resid, **{**ok, "inlier_px": 0.5})  # a third of them within 0.5 px
+    assert not is_pure_rotation(resid, **{**ok, "median_px": 0.5})
+    assert not is_pure_rotation(resid, **{**ok, "p90_px": 0.9})
+    assert is_pure_rotation(resid, **{**ok, "p90_px": None, "median_px": 0.6})  # no percentile test
+    assert not is_pure_rotation(resid, **{**ok, "min_inliers": 91})
+    assert not is_pure_rotation(np.zeros(0), **ok)
+    # the outliers are left out of the median and the percentile, not ignored in the share
+    assert not is_pure_rotation(np.r_[np.full(60, 0.5), np.full(40, 20.0)], **{**ok, "min_inliers": 0})
+
+
 def test_a_pose_turned_away_from_what_the_neighbours_matches_show_is_refused():
     res, T1, _, _ = _stepped_pair([0.5, 0.03, 0.15], 6.0, with_points=10)
     opts = KeyframeOptions()

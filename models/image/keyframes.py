@@ -50,7 +50,7 @@ from typing import Dict, List, Optional, Tuple
 import cv2
 import numpy as np
 
-from .motion import fit_rotation, rotation_angle_deg
+from .motion import fit_rotation, is_pure_rotation, rotation_angle_deg
 from .pairs import match_descriptors, sift_features
 from .sfm import SfmOptions, SfmResult, epipolar_support, run_sfm, timed
 
@@ -193,6 +193,39 @@ def _lift(res: SfmResult, kf: np.ndarray, f: int) -> SfmResult:
                                matches=matches, keypoints=kps, descriptors=descs)
 
 
+class _PairFits:
+    """Descriptor matches of frame pairs of ``res`` and the rotation fit of each pair's
+    matched keypoints, each computed once (the frames' keypoints and descriptors do not
+    change while :func:`register_remaining` runs). Pairs are ordered: Lowe's ratio test
+    of :func:`.pairs.match_descriptors` is the first frame's, so ``(a, b)`` and
+    ``(b, a)`` are matched apart. The arrays returned are read-only."""
+
+    def __init__(self, res: SfmResult, K: np.ndarray, ratio: float) -> None:
+        self._res, self._K, self._ratio = res, K, ratio
+        self._matches: Dict[Tuple[int, int], np.ndarray] = {}
+        self._rotations: Dict[Tuple[int, int], Tuple[np.ndarray, np.ndarray]] = {}
+
+    def matches(self, a: int, b: int) -> np.ndarray:
+        """Rows ``(keypoint of a, keypoint of b)``."""
+        key = (int(a), int(b))
+        if key not in self._matches:
+            m = match_descriptors(self._res.descriptors[a], self._res.descriptors[b], self._ratio)
+            m.flags.writeable = False
+            self._matches[key] = m
+        return self._matches[key]
+
+    def rotation(self, a: int, b: int) -> Tuple[np.ndarray, np.ndarray]:
+        """:func:`.motion.fit_rotation` of the matches of ``(a, b)``: ``R`` (rays of a to
+        rays of b) and the per-match residuals, pixels."""
+        key = (int(a), int(b))
+        if key not in self._rotations:
+            m, kp = self.matches(a, b), self._res.keypoints
+            R, resid = fit_rotation(self._K, kp[a][m[:, 0]], kp[b][m[:, 1]])
+            R.flags.writeable = resid.flags.writeable = False
+            self._rotations[key] = (R, resid)
+        return self._rotations[key]
+
+
 def _pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, options: KeyframeOptions,
          min_inliers: int):
     """Camera-to-model pose and inlier mask, or None."""
@@ -284,6 +317,7 @@ def register_remaining(res: SfmResult, images: np.ndarray, sfm: SfmOptions, opti
             if res.keypoints[j] is None or len(res.keypoints[j]) == 0:
                 grey = cv2.cvtColor(images[j], cv2.COLOR_RGB2GRAY)
                 res.keypoints[j], res.descriptors[j] = sift_features(grey, feats, octave)
+    fits = _PairFits(res, Kr, options.ratio)  # each pair matched once, whichever step asks first
     sweeps = [pending, pending[::-1]]
     if rotation_first and res.registered.any():  # outwards from the registered part first
         reg = np.flatnonzero(res.registered)
@@ -293,7 +327,7 @@ def register_remaining(res: SfmResult, images: np.ndarray, sfm: SfmOptions, opti
             if res.registered[j]:
                 continue
             if rotation_first:
-                T = _rotation_pose(res, j, Kr, options, sfm.min_inliers)
+                T = _rotation_pose(res, j, Kr, options, sfm.min_inliers, fits)
                 if T is not None:
                     res.registered[j], res.cam_to_world[j] = True, T
                     counts["rotation"] += 1
@@ -303,7 +337,7 @@ def register_remaining(res: SfmResult, images: np.ndarray, sfm: SfmOptions, opti
             rows, seen, found = [], set(), {}
             for k in near:
                 with timed(seconds, "matching"):
-                    m = match_descriptors(res.descriptors[j], res.descriptors[k], options.ratio)
+                    m = fits.matches(j, k)
                 if len(m) == 0:
                     continue
                 found[k] = m
@@ -318,7 +352,7 @@ def register_remaining(res: SfmResult, images: np.ndarray, sfm: SfmOptions, opti
                 with timed(seconds, "pnp"):
                     got = _pnp(res.points[r[:, 1]].astype(np.float64), xy_j[r[:, 0]].astype(np.float64), Kr,
                                options, sfm.min_inliers)
-                if got is not None and not _turn_agrees(res, j, got[0], Kr, options, sfm.min_inliers):
+                if got is not None and not _turn_agrees(res, j, got[0], Kr, options, sfm.min_inliers, fits):
                     got = None  # a pose its neighbour's matches contradict (a repeated texture)
                 if got is not None:
                     T, mask = got
@@ -353,27 +387,28 @@ def register_remaining(res: SfmResult, images: np.ndarray, sfm: SfmOptions, opti
                         for acc, part in zip((obs_f, obs_p, obs_xy, obs_kp), new_obs):
                             acc.append(part)
     with timed(seconds, "pnp"):
-        _rotation_bridge(res, Kr, options, sfm.min_inliers, counts)
+        _rotation_bridge(res, Kr, options, sfm.min_inliers, counts, fits)
     return dataclasses.replace(res, obs_frame=np.concatenate(obs_f), obs_point=np.concatenate(obs_p),
                                obs_xy=np.concatenate(obs_xy), obs_kp=np.concatenate(obs_kp))
 
 
 def _turn_agrees(res: SfmResult, j: int, T: np.ndarray, K: np.ndarray, options: KeyframeOptions,
-                 min_matches: int) -> bool:
+                 min_matches: int, fits: Optional[_PairFits] = None) -> bool:
     """Whether pose ``T`` of frame ``j`` turns it from its nearest registered neighbour
     (within ``rotation_reach``) by what their own matches fit, within ``max_turn_error_deg``
     (True where no neighbour has ``2 * min_matches`` matches to test it with). PnP against
     a repeated texture on the far wall can explain its matches with a camera turned
-    half-way round; the neighbour's matches show the true turn."""
+    half-way round; the neighbour's matches show the true turn. ``fits``: the matches
+    and rotation fits already made (:class:`_PairFits`), None: made here."""
+    fits = _PairFits(res, K, options.ratio) if fits is None else fits
     f = len(res.registered)
     for d in range(1, options.rotation_reach + 1):
         for n in (j - d, j + d):
             if not (0 <= n < f and res.registered[n]) or res.keypoints[n].size == 0:
                 continue
-            m = match_descriptors(res.descriptors[n], res.descriptors[j], options.ratio)
-            if len(m) < 2 * min_matches:
+            if len(fits.matches(n, j)) < 2 * min_matches:
                 continue
-            R_fit, _ = fit_rotation(K, res.keypoints[n][m[:, 0]], res.keypoints[j][m[:, 1]])
+            R_fit, _ = fits.rotation(n, j)
             R_model = T[:3, :3].T @ res.cam_to_world[n][:3, :3]  # rays of n -> rays of j
             return rotation_angle_deg(R_model @ R_fit.T) <= options.max_turn_error_deg
     return True
@@ -543,9 +578,11 @@ def _every_frame(images: np.ndarray, K: np.ndarray, sfm: SfmOptions, counts: Dic
 
 
 def _rotation_pose(res: SfmResult, j: int, K: np.ndarray, options: KeyframeOptions,
-                   min_matches: int) -> Optional[np.ndarray]:
+                   min_matches: int, fits: Optional[_PairFits] = None) -> Optional[np.ndarray]:
     """Frame ``j``'s pose from the nearest registered frame within ``rotation_reach`` whose
-    matches with it fit a pure rotation (residual test of :class:`KeyframeOptions`), or None."""
+    matches with it fit a pure rotation (:func:`.motion.is_pure_rotation` with the
+    settings of :class:`KeyframeOptions`), or None. ``fits`` as :func:`_turn_agrees`."""
+    fits = _PairFits(res, K, options.ratio) if fits is None else fits
     f = len(res.registered)
     if res.keypoints[j] is None or len(res.keypoints[j]) == 0:
         return None
@@ -553,13 +590,11 @@ def _rotation_pose(res: SfmResult, j: int, K: np.ndarray, options: KeyframeOptio
         for n in (j - d, j + d):
             if not (0 <= n < f and res.registered[n]) or res.keypoints[n].size == 0:
                 continue
-            m = match_descriptors(res.descriptors[n], res.descriptors[j], options.ratio)
-            if len(m) < min_matches:
+            if len(fits.matches(n, j)) < min_matches:
                 continue
-            R, resid = fit_rotation(K, res.keypoints[n][m[:, 0]], res.keypoints[j][m[:, 1]])
-            inl = resid[resid < options.rotation_inlier_px]  # raw matches: a few are wrong
-            if (len(inl) < options.rotation_share * len(resid) or np.median(inl) > options.rotation_px
-                    or np.percentile(inl, 90) > options.rotation_p90_px):
+            R, resid = fits.rotation(n, j)
+            if not is_pure_rotation(resid, options.rotation_inlier_px, options.rotation_share, options.rotation_px,
+                                    options.rotation_p90_px):
                 continue
             T = res.cam_to_world[n].copy()
             T[:3, :3] = T[:3, :3] @ R.T  # R maps rays of n to rays of j
@@ -568,13 +603,15 @@ def _rotation_pose(res: SfmResult, j: int, K: np.ndarray, options: KeyframeOptio
 
 
 def _rotation_bridge(res: SfmResult, K: np.ndarray, options: KeyframeOptions, min_matches: int,
-                     counts: Dict[str, int]) -> None:
-    """Rotation-only poses for unregistered frames next to registered ones (in place)."""
+                     counts: Dict[str, int], fits: Optional[_PairFits] = None) -> None:
+    """Rotation-only poses for unregistered frames next to registered ones (in place);
+    ``fits`` as :func:`_turn_agrees`."""
+    fits = _PairFits(res, K, options.ratio) if fits is None else fits
     changed = True
     while changed:
         changed = False
         for j in np.flatnonzero(~res.registered):
-            T = _rotation_pose(res, int(j), K, options, min_matches)
+            T = _rotation_pose(res, int(j), K, options, min_matches, fits)
             if T is not None:
                 res.registered[j], res.cam_to_world[j] = True, T
                 counts["rotation"] += 1

@@ -10,12 +10,12 @@ unknown), which is the honest reconstruction of such a batch.
 from __future__ import annotations
 
 import dataclasses
-from typing import Dict, Tuple
+from typing import Dict, Optional, Tuple
 
 import cv2
 import numpy as np
 
-__all__ = ["MotionCheck", "check_rotation_only", "fit_rotation", "rotation_angle_deg"]
+__all__ = ["MotionCheck", "check_rotation_only", "fit_rotation", "is_pure_rotation", "rotation_angle_deg"]
 
 Matches = Dict[Tuple[int, int], Tuple[np.ndarray, np.ndarray]]
 
@@ -55,6 +55,27 @@ def fit_rotation(K: np.ndarray, xa: np.ndarray, xb: np.ndarray) -> Tuple[np.ndar
         res = np.linalg.norm(proj[:, :2] / proj[:, 2:3] - xb, axis=1)
         keep = res < max(3.0, 3 * np.median(res))
     return R, res
+
+
+def is_pure_rotation(residuals: np.ndarray, inlier_px: float, share: float, median_px: float,
+                     p90_px: Optional[float] = None, min_inliers: int = 0) -> bool:
+    """Whether the per-match pixel residuals of a rotation-only fit (:func:`fit_rotation`)
+    show a camera turning about its centre.
+
+    The tests are over the inliers, the residuals under ``inlier_px`` (raw descriptor
+    matches of a pure turn are a few per cent wrong): at least ``share`` of all the
+    matches and at least ``min_inliers`` of them must be inliers, their median at most
+    ``median_px`` and, with ``p90_px`` (None: no such test), their 90th percentile at most
+    ``p90_px``. A camera that stepped sideways leaves parallax, residuals that grow with
+    the step and with the nearness of what it sees.
+    """
+    res = np.asarray(residuals, np.float64).ravel()
+    inl = res[res < inlier_px]
+    if len(inl) == 0 or len(inl) < min_inliers or len(inl) < share * len(res):
+        return False
+    if np.median(inl) > median_px:
+        return False
+    return p90_px is None or float(np.percentile(inl, 90)) <= p90_px
 
 
 def check_rotation_only(matches: Matches, K: np.ndarray, num_frames: int,

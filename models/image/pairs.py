@@ -38,7 +38,7 @@ from jax import numpy as jnp
 from lexisg_jax.protocols import PairEstimate, check_images
 from lexisg_jax.sim3 import Sim3
 
-from .motion import fit_rotation
+from .motion import fit_rotation, is_pure_rotation
 
 __all__ = ["DepthCache", "PairOptions", "estimate_pair", "estimate_pairs", "estimate_turn", "estimate_turns",
            "image_digest", "match_descriptors", "sift_features"]
@@ -185,6 +185,14 @@ def _depth_scale(z_room: np.ndarray, tri: np.ndarray, z_pair: np.ndarray) -> Opt
     return float(np.median(z_room[use] / z_pair[use])) if use.any() else None
 
 
+def _turn_only(resid: np.ndarray, options: PairOptions) -> bool:
+    """The pure-rotation test of :func:`.motion.is_pure_rotation` with the pair settings
+    (``rotation_inlier_px``, ``rotation_share``, ``rotation_px``; at least ``min_inliers``
+    inliers; no percentile test)."""
+    return is_pure_rotation(resid, options.rotation_inlier_px, options.rotation_share, options.rotation_px,
+                            min_inliers=options.min_inliers)
+
+
 def _rotation_pair(a: np.ndarray, b: np.ndarray, dp, dq, K: np.ndarray, options: PairOptions):
     """``(T_pq, inliers, "")`` when the matches are a pure rotation about the camera
     centre (no parallax: the essential matrix is undefined there, the pose is not), else
@@ -192,11 +200,9 @@ def _rotation_pair(a: np.ndarray, b: np.ndarray, dp, dq, K: np.ndarray, options:
     rays (a rotation keeps the range of every point); 1 where neither room has depth
     there (a room that only turned has no depth, and its scale is free)."""
     R, resid = fit_rotation(K, a, b)  # rays of p -> rays of q
+    if not _turn_only(resid, options):
+        return None
     inl = resid < options.rotation_inlier_px
-    if inl.sum() < options.min_inliers or inl.mean() < options.rotation_share:
-        return None
-    if np.median(resid[inl]) > options.rotation_px:
-        return None
     (zp, _), (zq, _) = _sample(dp, a[inl]), _sample(dq, b[inl])
     Kinv = np.linalg.inv(K)
     ra = np.linalg.norm(np.c_[a[inl], np.ones(inl.sum())] @ Kinv.T, axis=1)
@@ -272,8 +278,8 @@ def estimate_turn(img_p: np.ndarray, img_q: np.ndarray, K: np.ndarray,
     """Rotation ``R_pq`` (camera ``q`` in camera ``p``'s frame) of two uint8 RGB frames
     that needs no room depth, its weight in ``(0, 1]`` and ``""``; or ``(None, 0, reason)``.
 
-    The pure-rotation fit where it explains the matches (the residual tests of
-    :func:`_rotation_pair`; weight 1), else the rotation of their essential matrix
+    The pure-rotation fit where it explains the matches (:func:`.motion.is_pure_rotation`
+    with the pair settings; weight 1), else the rotation of their essential matrix
     (RANSAC, cheirality), which a step of the camera does not bias (weight 1), except
     where one homography explains most matches (a wall filling the view): a plane seen
     from two places is a degenerate configuration of the essential matrix, whose rotation
@@ -283,9 +289,7 @@ def estimate_turn(img_p: np.ndarray, img_q: np.ndarray, K: np.ndarray,
     if why:
         return None, 0.0, why
     R, resid = fit_rotation(K, a, b)  # rays of p -> rays of q
-    inl = resid < options.rotation_inlier_px
-    if (inl.sum() >= options.min_inliers and inl.mean() >= options.rotation_share
-            and np.median(resid[inl]) <= options.rotation_px):
+    if _turn_only(resid, options):
         return R.T, 1.0, ""
     E, mask = cv2.findEssentialMat(a, b, K, method=cv2.RANSAC, prob=0.9999, threshold=1.0)
     if E is None or E.shape != (3, 3):
