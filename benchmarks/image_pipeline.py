@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import pickle
 import platform
@@ -58,8 +59,9 @@ from lexisg_jax.mapper.evaluation import score_map  # noqa: E402
 from models.image.frontend import make_image_frontend  # noqa: E402
 from models.simulated import SimulatedNoise, make_simulated_frontend  # noqa: E402
 
-from lexisg_jax.cli.common import IMAGE_BATCH, IMAGE_WEAK_EDGE_PRIOR  # noqa: E402  (as in run and demo)
-IMAGE_MAPPER = {"max_room_frames": 0, "pair_frames": 3, "weak_edge_prior": IMAGE_WEAK_EDGE_PRIOR}
+from lexisg_jax.cli.common import IMAGE_BATCH, IMAGE_BOUNDARY_WINDOW, IMAGE_WEAK_EDGE_PRIOR  # noqa: E402
+IMAGE_MAPPER = {"max_room_frames": 0, "pair_frames": 3, "weak_edge_prior": IMAGE_WEAK_EDGE_PRIOR,
+                "boundary_window": IMAGE_BOUNDARY_WINDOW}  # as in run and demo
 """Mapper settings of the image column beside the batch size (``--max-room-frames``,
 ``--pair-frames``): no length cut by default (on the development world with 24-frame batches,
 cuts at 24 and 40 frames registered more frames, 94 % at 24, but gave no better map ATE,
@@ -88,6 +90,11 @@ class RoomLog:
         self.batches: List[Dict[str, float]] = []
         self.seconds: Dict[str, float] = {"reconstruct": 0.0, "sfm": 0.0, "densify": 0.0, "pairs": 0.0}
         self.counts: Dict[str, int] = {}
+        self._seen: set = set()
+        self.rereconstructions = 0
+        self.all_calls = [0, 0]  # registered and given frames over every call
+        """Calls on frames that earlier calls already held (boundary windows, merges): timed,
+        not counted in the registered share or the room ATE."""
 
     def _report(self, t0: float) -> None:
         self.seconds["reconstruct"] += time.perf_counter() - t0
@@ -104,11 +111,23 @@ class RoomLog:
             recon = self._inner.reconstruct(images, frame_ids)
         except Exception:
             self._report(t0)
+            self.all_calls[1] += len(ids)
+            if self._seen.issuperset(ids.tolist()):
+                self.rereconstructions += 1
+                raise
+            self._seen.update(ids.tolist())
             self.batches.append({"frames": len(ids), "registered": 0, "ate_share": onp.nan})
             raise
         self._report(t0)
         T = onp.asarray(recon.poses.as_matrix())
         ok = onp.isfinite(T).all(axis=(1, 2))
+        seen = self._seen.issuperset(ids.tolist())
+        self._seen.update(ids.tolist())
+        self.all_calls[0] += int(ok.sum())
+        self.all_calls[1] += len(ids)
+        if seen:  # a boundary window or a merge: frames a room batch already holds
+            self.rereconstructions += 1
+            return recon
         entry = {"frames": len(ids), "registered": int(ok.sum()), "ate_share": onp.nan}
         if ok.sum() >= 3:
             gt = self._scene.walk.poses_c2w[ids[ok]]
@@ -190,6 +209,8 @@ def run_front_end(scene: Any, name: str, base: MapperConfig) -> Dict[str, Any]:
         out["counts"] = dict(rec.counts)
         fr = sum(b["frames"] for b in rec.batches)
         out["registered"] = sum(b["registered"] for b in rec.batches) / fr if fr else 0.0
+        out["registered_all_calls"] = rec.all_calls[0] / rec.all_calls[1] if rec.all_calls[1] else 0.0
+        out["rereconstructions"] = rec.rereconstructions
         shares = [b["ate_share"] for b in rec.batches if onp.isfinite(b["ate_share"])]
         out["room_ate_share"] = float(onp.median(shares)) if shares else None
     if run.result is not None and run.result.live_rooms():
@@ -242,7 +263,10 @@ def front_end_table(per: Dict[int, Dict[str, Dict[str, Any]]], names: List[str])
     rows = [("keyframe ATE RMSE (m)", "ate", "max"), ("chamfer (m, mean over rooms)", "chamfer", "max"),
             ("Hydra room precision", "hydra_p", "min"), ("Hydra room recall", "hydra_r", "min"),
             ("HOV-SG room precision", "hovsg_p", "min"), ("HOV-SG room recall", "hovsg_r", "min"),
-            ("registered-frame share", "registered", "min"), ("room ATE / room diagonal (median)", "room_ate_share", "max"),
+            ("registered-frame share (room batches)", "registered", "min"),
+            ("registered-frame share (every reconstruction call)", "registered_all_calls", "min"),
+            ("reconstruction calls on frames already held (windows, merges)", "rereconstructions", "max"),
+            ("room ATE / room diagonal (median)", "room_ate_share", "max"),
             ("rooms in the map", "live_rooms", "min"), ("failed rooms", "failed_rooms", "max"),
             ("frames/s (front end + mapper), wall", "fps", "min"),
             ("frames/s (front end + mapper), CPU time", "cpu_fps", "min"),
@@ -281,7 +305,8 @@ def _report(argv: Optional[List[str]], args: argparse.Namespace, per: Dict[int, 
              f"{' '.join(load)}; {len(per)} of {args.scenes} SIMULATED worlds of {args.rooms} rooms done, "
              f"{args.width}x{args.height}, {args.fps:g} fps. Image column: batch {IMAGE_BATCH}, "
              f"length cut {IMAGE_MAPPER['max_room_frames'] or 'off'}, pair frames {IMAGE_MAPPER['pair_frames']}, "
-             f"weak-edge motion prior {'on' if IMAGE_MAPPER['weak_edge_prior'] else 'off'}; room metrics "
+             f"weak-edge motion prior {'on' if IMAGE_MAPPER['weak_edge_prior'] else 'off'}, boundary window "
+             f"{'on' if IMAGE_MAPPER['boundary_window'] else 'off'}; room metrics "
              "over spaces (rooms a length cut split counted as one).", ""]
     return "\n".join(lines + front_end_table(per, names))
 
@@ -350,6 +375,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--front-ends", default="image,simulated")
     p.add_argument("--out", default=None, help="write the markdown report here too")
     p.add_argument("--scene-cache", default=None, help="keep rendered worlds here (pickles) for reruns")
+    p.add_argument("--json", default=None, help="write the per-world results here too (rewritten after every world)")
+    p.add_argument("--merge-json", nargs="+", default=None, metavar="FILE",
+                   help="print the report of the worlds in these --json files (runs split over processes) and exit")
     p.add_argument("--profile-batches", type=int, default=0,
                    help="only profile the reconstructor on this many 24-frame windows of the first world")
     p.add_argument("--max-room-frames", type=int, default=IMAGE_MAPPER["max_room_frames"],
@@ -371,6 +399,17 @@ def main(argv: Optional[List[str]] = None) -> int:
         return 0
     names = args.front_ends.split(",")
     per: Dict[int, Dict[str, Dict[str, Any]]] = {}
+    if args.merge_json:
+        for path in args.merge_json:
+            per.update({int(k): v for k, v in json.loads(Path(path).read_text(encoding="utf-8")).items()})
+        per = dict(sorted(per.items()))
+        args.scenes = len(per)
+        names = [n for n in names if any(n in per[s_] for s_ in per)]
+        text = _report(argv, args, per, names)
+        if args.out:
+            Path(args.out).write_text(text + "\n", encoding="utf-8")
+        print(text)
+        return 0
     for seed in range(args.first_seed, args.first_seed + args.scenes):
         scene = _cached_scene(seed, args)
         per[seed] = {}
@@ -383,6 +422,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         text = _report(argv, args, per, names)
         if args.out:
             Path(args.out).write_text(text + "\n", encoding="utf-8")
+        if args.json:
+            Path(args.json).write_text(json.dumps(per, default=float), encoding="utf-8")
     print(text)
     return 0
 

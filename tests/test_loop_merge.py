@@ -18,13 +18,23 @@ from lexisg_jax.mapper.state import RoomStatus
 from lexisg_jax.protocols import RoomReconstruction
 from lexisg_jax.sim3 import Sim3
 
-from test_mapper_fakes import FakeReconstructor, FakeWorld, run_fake
+from test_mapper_fakes import FakeReconstructor, FakeWorld, UnregisteringReconstructor, run_fake
 
 CONFIG = MapperConfig(min_room_length=10, persistence=3)
 
 
 def _gt_room(record, world):
     return int(onp.bincount(world.room_ids[record.frame_ids]).argmax())
+
+
+def _assert_keyframes_exact(result, world):
+    """The exact fake: keyframe positions equal the truth up to the gauge (both seen from
+    the first keyframe)."""
+    ids, _, poses = result.keyframes()
+    gt0 = Sim3(onp.asarray(world.poses[ids[0]]))
+    expect = onp.asarray((gt0.inverse() @ Sim3(onp.asarray(world.poses[ids]))).wxyz_xyz_logs)
+    got = onp.asarray((Sim3(onp.asarray(poses[0])).inverse() @ Sim3(onp.asarray(poses))).wxyz_xyz_logs)
+    onp.testing.assert_allclose(got[:, 4:7], expect[:, 4:7], atol=1e-6)
 
 
 class TwistingReconstructor(FakeReconstructor):
@@ -75,10 +85,7 @@ def test_mapper_merges_a_revisit_through_the_room_database():
     assert kinds == sorted(r.kind for r in result.live_edges())
     assert EdgeKind.LOOP_CLOSURE in kinds
     # The exact fake: keyframe poses equal the truth up to the gauge after the merges.
-    ids, _, poses = result.keyframes()
-    gt0 = Sim3(onp.asarray(world.poses[ids[0]]))
-    expect = onp.asarray((gt0.inverse() @ Sim3(onp.asarray(world.poses[ids]))).wxyz_xyz_logs)
-    onp.testing.assert_allclose(poses[:, 4:7], expect[:, 4:7], atol=1e-6)
+    _assert_keyframes_exact(result, world)
 
 
 def test_a_candidate_that_fails_verification_is_not_merged_and_the_map_goes_on():
@@ -96,3 +103,50 @@ def test_a_candidate_that_fails_verification_is_not_merged_and_the_map_goes_on()
     assert len(result.live_edges()) == 4
     _, _, poses = result.keyframes()
     assert onp.isfinite(poses).all()
+
+
+def _merged_batch(ids) -> bool:
+    return bool((onp.diff(onp.asarray(ids)) > 10).any())
+
+
+def test_a_merged_batch_with_unregistered_frames_merges_without_them():
+    world = FakeWorld(visits=(0, 1, 2, 1, 0), frames_per_room=40)
+    # In merged batches (two visits), every frame whose id is 3 modulo 7 fails to register.
+    dropped = set()
+
+    def unregistered(ids, i):
+        bad = _merged_batch(ids) and i != ids[0] and i % 7 == 3
+        if bad:
+            dropped.add(i)
+        return bad
+
+    result = run_fake(world, reconstructor=UnregisteringReconstructor(FakeReconstructor(world), unregistered),
+                      config=CONFIG)
+    merged = [r for r in result.rooms if r.merged_from]
+    assert merged and result.merge_rejections == [] and dropped
+    for m in merged:
+        assert not set(m.frame_ids.tolist()) & dropped  # the merged room holds only registered frames
+    _assert_keyframes_exact(result, world)
+
+
+def test_a_merge_whose_anchor_frame_does_not_register_is_anchored_on_the_old_rooms_next_frame():
+    world = FakeWorld(visits=(0, 1, 2, 1, 0), frames_per_room=40)
+    # In merged batches, the old room's first two frames do not register.
+    rec = UnregisteringReconstructor(FakeReconstructor(world), lambda ids, i: _merged_batch(ids) and i in ids[:2])
+    result = run_fake(world, reconstructor=rec, config=CONFIG)
+    merged = [r for r in result.rooms if r.merged_from]
+    assert merged and result.merge_rejections == []
+    assert all(m.frame_ids[0] == result.rooms[m.merged_from[0]].frame_ids[2] for m in merged)
+    _assert_keyframes_exact(result, world)  # placed through that frame's pose in the old room
+
+
+def test_a_merge_where_no_frame_of_the_old_room_registers_is_rejected():
+    world = FakeWorld(visits=(0, 1, 2, 1, 0), frames_per_room=40)
+
+    def unregistered(ids, i):  # in merged batches, every frame before the second visit's
+        return _merged_batch(ids) and ids.index(i) <= int(onp.argmax(onp.diff(ids) > 10))
+
+    result = run_fake(world, reconstructor=UnregisteringReconstructor(FakeReconstructor(world), unregistered),
+                      config=CONFIG)
+    assert result.merge_rejections and not any(r.merged_from for r in result.rooms)
+    assert all("no frame of the old room registered" in why for _, _, why in result.merge_rejections)

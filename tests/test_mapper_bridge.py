@@ -9,6 +9,8 @@ the mapper in ``tests/test_mapper_streaming.py``.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as onp
 import pytest
 from jax import numpy as jnp
@@ -287,3 +289,142 @@ def test_consecutive_rooms_without_a_valid_pair_get_the_turn_chained_across_thei
     cam = onp.asarray((Sim3(jnp.asarray(measured)) @ Sim3(jnp.asarray(poses_b[0]))).as_matrix())
     onp.testing.assert_allclose(cam[:3, :3], last[:3, :3], atol=1e-6)
     assert "chained turns" not in pairs.note and onp.diag(info)[3] < 1.0 / (cfg.turn_sigma * onp.sqrt(5.0))
+
+
+def _sim3_matrix(scale: float, yaw: float, t) -> onp.ndarray:
+    m = onp.eye(4)
+    c, s = onp.cos(yaw), onp.sin(yaw)
+    m[:3, :3] = scale * onp.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    m[:3, 3] = t
+    return m
+
+
+class _WindowFrontEnd(_NoPairs):
+    """No valid pair; reconstructs a window from the true camera path ``cams`` (stream id
+    -> camera-to-world matrix) in units ``scale`` per metre, with depth 3 m everywhere,
+    leaving frames whose first pixel is 255 unregistered."""
+
+    def __init__(self, cams: dict, scale: float) -> None:
+        self.cams, self.scale, self.calls = cams, scale, []
+
+    def reconstruct(self, images, frame_ids):
+        from lexisg_jax.protocols import RoomReconstruction
+
+        ids = onp.asarray(frame_ids).tolist()
+        self.calls.append(ids)
+        unreg = onp.asarray(images)[:, 0, 0, 0] == 255
+        anchor = onp.linalg.inv(self.cams[ids[0]])
+        poses = []
+        for f, bad in zip(ids, unreg):
+            m = anchor @ self.cams[f]
+            m[:3, 3] *= self.scale
+            poses.append(onp.full(8, onp.nan) if bad else onp.asarray(Sim3.from_matrix(jnp.asarray(m)).wxyz_xyz_logs))
+        n, h, w = len(ids), 4, 4
+        depth = onp.where(unreg[:, None, None], 0.0, 3.0 * self.scale) * onp.ones((n, h, w))
+        return RoomReconstruction(
+            frame_ids=jnp.asarray(ids), poses=Sim3(jnp.asarray(onp.stack(poses))), depth=jnp.asarray(depth),
+            intrinsics=jnp.tile(jnp.eye(3), (n, 1, 1)), confidence=jnp.asarray(depth > 0, float),
+            points=jnp.zeros((n, 3)), point_colors=jnp.zeros((n, 3)), point_frame=jnp.arange(n),
+            point_confidence=jnp.ones(n))
+
+
+def _window_rooms():
+    """Rooms ``a`` (frames 0-9) and ``b`` (14-23) on one camera path, frames 10-13
+    registered in neither; their true edge; the path."""
+    from lexisg_jax.mapper.store import RoomFrames
+
+    # One camera path through both rooms: 0.2 m forward and 0.1 rad left per frame.
+    cams = {f: _sim3_matrix(1.0, 0.1 * f, [0.2 * f, 0.0, 0.0]) for f in range(24)}
+    to_a = _sim3_matrix(2.0, 0.4, [1.0, -2.0, 0.5])  # world -> room a: 2 units per metre
+    to_b = _sim3_matrix(0.5, -1.1, [0.3, 0.0, -1.0])  # world -> room b: half a unit per metre
+
+    def room(rid, ids, to_room, units):
+        poses = []
+        for f in ids:
+            m = to_room @ cams[int(f)]
+            m[:3, :3] /= units  # a camera pose: a rotation, its centre in room units
+            poses.append(onp.asarray(Sim3.from_matrix(jnp.asarray(m)).wxyz_xyz_logs))
+        depth = {int(f): onp.full((4, 4), 3.0 * units) for f in list(ids[:3]) + list(ids[-3:])}
+        return RoomFrames(rid, onp.asarray(ids), (int(ids[0]), int(ids[-1])), local_poses=onp.stack(poses),
+                          images=onp.zeros((len(ids), 4, 4, 3), onp.uint8), boundary_depth=depth)
+
+    a = room(0, onp.arange(0, 10), to_a, 2.0)
+    b = room(1, onp.arange(14, 24), to_b, 0.5)
+    a.gap_ids, a.gap_images = onp.array([10, 11, 12]), onp.zeros((3, 4, 4, 3), onp.uint8)
+    b.gap_ids, b.gap_images = onp.array([11, 12, 13]), onp.zeros((3, 4, 4, 3), onp.uint8)
+    truth = to_a @ onp.linalg.inv(to_b)  # Z_ab = T_a^-1 T_b with T_r the room-to-world pose
+    return a, b, truth, cams
+
+
+def test_consecutive_rooms_without_a_valid_pair_are_linked_by_a_reconstruction_of_their_boundary_window():
+    import contextlib
+
+    from lexisg_jax.mapper.config import MapperConfig
+    from lexisg_jax.mapper.edge_estimation import EdgeEstimator
+    from lexisg_jax.rooms.transition_edges import EdgeFusionParams
+
+    a, b, truth, cams = _window_rooms()
+    front = _WindowFrontEnd(cams, scale=3.0)
+    cfg = MapperConfig(weak_edge_prior=True, boundary_window=True)
+    est = EdgeEstimator(front, cfg, EdgeFusionParams(min_inliers=2), contextlib.nullcontext)
+    measured, info, pairs = est.estimate(a, b, False, [0.0, 0.1, -0.1])
+    assert front.calls == [list(range(7, 17))]  # a's 3 boundary frames, the gap, b's first 3
+    assert pairs.note.startswith("boundary window of 10 frames (10 registered): 3 x 3 pairs")
+    assert pairs.p_ids.size == 9 and set(pairs.p_ids.tolist()) == {7, 8, 9}
+    onp.testing.assert_allclose(onp.asarray(Sim3(jnp.asarray(measured)).as_matrix()), truth, atol=1e-6)
+    assert onp.all(onp.isfinite(info))
+    # The window's own anchor and units do not matter; its unregistered frames are skipped.
+    front = _WindowFrontEnd(cams, scale=0.01)
+    b.images[0, 0, 0, 0] = 255  # frame 14 does not register in the window
+    measured, _, pairs = EdgeEstimator(front, cfg, EdgeFusionParams(min_inliers=2), contextlib.nullcontext
+                                       ).estimate(a, b, False, [0.0])
+    assert "(9 registered): 3 x 2 pairs" in pairs.note
+    onp.testing.assert_allclose(onp.asarray(Sim3(jnp.asarray(measured)).as_matrix()), truth, atol=1e-6)
+    # No registered frame of b in the window: the motion prior, as without the option.
+    b.images[:3, 0, 0, 0] = 255
+    _, _, pairs = EdgeEstimator(front, cfg, EdgeFusionParams(min_inliers=2), contextlib.nullcontext
+                                ).estimate(a, b, False, [0.0])
+    assert pairs.note.startswith("weak edge (no valid pair; boundary window of 10 frames registered 3 of room 0's "
+                                 "and 0 of room 1's)"), pairs.note
+    # Off by default: no window is reconstructed.
+    front = _WindowFrontEnd(cams, scale=3.0)
+    EdgeEstimator(front, MapperConfig(weak_edge_prior=True), EdgeFusionParams(), contextlib.nullcontext
+                  ).estimate(a, b, False, [0.0])
+    assert front.calls == []
+
+
+class _WindowAndTurns(_WindowFrontEnd):
+    """The boundary window as above, and every consecutive turn ``turn`` rad about z."""
+
+    def __init__(self, cams: dict, turn: float) -> None:
+        super().__init__(cams, scale=1.0)
+        self.turns = _TurnsNoPairs(turn)
+
+    def relative_rotation(self, images_p, images_q):
+        return self.turns.relative_rotation(images_p, images_q)
+
+
+def test_a_boundary_window_that_turns_away_from_the_chained_turns_is_refused():
+    import contextlib
+
+    from lexisg_jax.mapper.config import MapperConfig
+    from lexisg_jax.mapper.edge_estimation import EdgeEstimator
+    from lexisg_jax.rooms.transition_edges import EdgeFusionParams
+
+    a, b, truth, cams = _window_rooms()
+    cfg = MapperConfig(weak_edge_prior=True, boundary_window=True)
+    # The true turn (0.1 rad per frame): the window agrees and is kept, saying by how much.
+    est = EdgeEstimator(_WindowAndTurns(cams, 0.1), cfg, EdgeFusionParams(min_inliers=2), contextlib.nullcontext)
+    measured, _, pairs = est.estimate(a, b, False, [0.0])
+    assert pairs.note.endswith("0.0 deg from the chained turns"), pairs.note
+    onp.testing.assert_allclose(onp.asarray(Sim3(jnp.asarray(measured)).as_matrix()), truth, atol=1e-6)
+    # Turns of 0.3 rad: the chain says 1.5 rad where the window says 0.5: refused, and the
+    # motion prior takes the chained rotation.
+    est = EdgeEstimator(_WindowAndTurns(cams, 0.3), cfg, EdgeFusionParams(min_inliers=2), contextlib.nullcontext)
+    measured, _, pairs = est.estimate(a, b, False, [0.0])
+    assert "the boundary window turns 57 deg away from the chained turns" in pairs.note, pairs.note
+    assert pairs.note.startswith("weak edge") and "rotation measured by 5 chained turns" in pairs.note
+    # A tolerance above the disagreement keeps the window.
+    loose = dataclasses.replace(cfg, boundary_window_turn_tolerance=1.1)
+    est = EdgeEstimator(_WindowAndTurns(cams, 0.3), loose, EdgeFusionParams(min_inliers=2), contextlib.nullcontext)
+    assert est.estimate(a, b, False, [0.0])[2].note.startswith("boundary window")

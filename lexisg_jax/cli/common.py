@@ -28,6 +28,10 @@ IMAGE_BATCH = 60
 #: prior (``MapperConfig.weak_edge_prior``, its rotation measured across the unregistered
 #: frames between them) rather than by the identity between two unrelated room frames.
 IMAGE_WEAK_EDGE_PRIOR = True
+#: Before that prior, the image front end reconstructs the boundary window between the two
+#: rooms and links them by its poses where it registers frames of both
+#: (``MapperConfig.boundary_window``).
+IMAGE_BOUNDARY_WINDOW = True
 
 
 class UserError(LexisgError):

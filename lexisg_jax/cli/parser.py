@@ -6,7 +6,8 @@ import argparse
 import sys
 from typing import Any, Optional
 
-from .common import EXIT_USER, FRONT_ENDS, IMAGE, IMAGE_BATCH, IMAGE_WEAK_EDGE_PRIOR, SIMULATED, UserError
+from .common import (EXIT_USER, FRONT_ENDS, IMAGE, IMAGE_BATCH, IMAGE_BOUNDARY_WINDOW, IMAGE_WEAK_EDGE_PRIOR,
+                     SIMULATED, UserError)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -152,5 +153,5 @@ def _mapper_config(args: argparse.Namespace, fps: Optional[float] = None, image:
         loop_closure=not args.no_loop_closure and args.mode == "rooms",
         min_room_length=min_room, persistence=persistence, exit_persistence=exit_persistence,
         exit_trigger=not args.no_exit_trigger, lift_objects=not args.no_objects,
-        weak_edge_prior=image and IMAGE_WEAK_EDGE_PRIOR,
+        weak_edge_prior=image and IMAGE_WEAK_EDGE_PRIOR, boundary_window=image and IMAGE_BOUNDARY_WINDOW,
     )

@@ -76,6 +76,13 @@ class MapperConfig:
         is measured: the turns of the consecutive batch frames between the two
         registered cameras (the unregistered ones included), chained, with sigma
         ``turn_sigma`` (radians) over each turn's weight, added in quadrature.
+        ``boundary_window`` (off by default): before falling back to that prior, the
+        front end reconstructs the boundary window (the two rooms' boundary frames and
+        the unregistered frames between them) and, where it registers frames of both
+        rooms, the edge is fused from the pairs its poses give
+        (:meth:`lexisg_jax.mapper.edge_estimation.EdgeEstimator.window_pairs`); it is
+        refused where it turns the next room's first camera more than
+        ``boundary_window_turn_tolerance`` (radians) away from the chained turns.
     Graph
         ``node_capacity`` room slots (edges: twice that) allocated up front, so the
         optimiser compiles once for maps up to that size (it grows by doubling).
@@ -124,6 +131,8 @@ class MapperConfig:
     gap_sigma: float = 10.0
     weak_edge_prior: bool = False
     turn_sigma: float = 0.035
+    boundary_window: bool = False
+    boundary_window_turn_tolerance: float = 0.26
     room_voxel: float = 0.05
     max_room_points: int = 200_000
     node_capacity: int = 64
@@ -159,7 +168,7 @@ class MapperConfig:
             raise field_error("merge_max_rotation", None, "merge thresholds: rotation and spread > 0, overlap in [0, 1]")
         if int(self.tau_r) < 1:
             raise field_error("tau_r", None, f"{self.tau_r} must be >= 1")
-        for name in ("gap_sigma", "room_voxel", "temperature", "turn_sigma"):
+        for name in ("gap_sigma", "room_voxel", "temperature", "turn_sigma", "boundary_window_turn_tolerance"):
             if not getattr(self, name) > 0:
                 raise field_error(name, None, f"{getattr(self, name)} must be positive")
         if int(self.exit_persistence) < 1:

@@ -9,6 +9,18 @@ scale, so the log-scale of every ``T_pq`` is set to the ratio of the two rooms' 
 measured on the frames both batches share (the overlap frames); without shared frames
 (a bridge over a failed room) the model's own scale is kept, and the bridge's
 uncertainty says what the failure leaves known (:mod:`lexisg_jax.mapper.bridge`).
+
+*Boundary window* (``MapperConfig.boundary_window``): when no pair of two consecutive
+rooms is valid (the frames at the boundary did not register in one of them, so they share
+no registered frame, and the images across the gap are too far apart for the pair model),
+the front end reconstructs one short batch of ``a``'s last boundary frames, the
+unregistered frames between the two rooms and ``b``'s first boundary frames. Where that
+window registers frames of both rooms, its camera poses give the pairs
+``T_pq = T_wp^-1 T_wq`` across the gap, in each room's units by the depth ratio of the
+frames each room shares with the window, and they are fused as any pairs. Where the
+front end also measures the turns across the gap (``weak_edge_prior`` with a
+:class:`~lexisg_jax.protocols.TurnEstimator`), a window whose edge turns ``b``'s first
+camera more than ``boundary_window_turn_tolerance`` away from the chained turns is refused.
 """
 
 from __future__ import annotations
@@ -21,14 +33,27 @@ from jax import numpy as jnp
 from ..errors import LexisgError
 from ..protocols import PairEstimate, Reconstructor, TurnEstimator
 from ..rooms.edges import IDENTITY_PARAMS as _IDENTITY
-from ..rooms.edges import fuse_stored_pairs, scale_ratio
+from ..rooms.edges import depth_ratio, fuse_stored_pairs, scale_ratio
 from ..rooms.transition_edges import EdgeFusionParams
 from ..sim3 import Sim3
+from .room_batch import reconstruct_batch
 from .bridge import motion_prior, release_scale, unit_ratio_sigma, weak_motion_prior
 from .config import MapperConfig
 from .store import EdgePairs, RoomFrames, host
 
 __all__ = ["EdgeEstimator"]
+
+
+def _turn_error(a: RoomFrames, b: RoomFrames, measured: Sim3, turn: onp.ndarray) -> float:
+    """Angle (radians) between the rotation of ``b``'s first camera in ``a``'s last camera
+    that the edge ``measured`` implies and ``turn`` (3, 3)."""
+    last, first = int(onp.argmax(a.frame_ids)), int(onp.argmin(b.frame_ids))
+    cam_a = Sim3(jnp.asarray(onp.asarray(a.local_poses[last], onp.float64)))
+    cam_b = Sim3(jnp.asarray(onp.asarray(b.local_poses[first], onp.float64)))
+    rel = onp.asarray((cam_a.inverse() @ measured @ cam_b).as_matrix(), onp.float64)[:3, :3]
+    rel = rel / onp.cbrt(onp.linalg.det(rel))
+    cos = (onp.trace(rel @ onp.asarray(turn).T) - 1.0) / 2.0
+    return float(onp.arccos(onp.clip(cos, -1.0, 1.0)))
 
 
 class EdgeEstimator:
@@ -121,6 +146,65 @@ class EdgeEstimator:
         sigma = self.config.turn_sigma * float(onp.sqrt((1.0 / onp.minimum(weight, 1.0) ** 2).sum()))
         return u @ vt, sigma, len(ids) - 1
 
+    def window_pairs(self, a: RoomFrames, b: RoomFrames
+                     ) -> Tuple[Optional[Tuple[onp.ndarray, onp.ndarray, onp.ndarray]], str]:
+        """Pairs across the boundary from one reconstruction of the boundary window (see
+        the module docstring): ``((p_ids, q_ids, T_pq (M, 8)), note)``, ``T_pq`` in ``a``'s
+        units on the ``p`` side and ``b``'s on the ``q`` side; ``(None, why)`` when the
+        window does not register frames of both rooms whose depth gives their units."""
+        if a.images is None or b.images is None or not (a.frame_ids.size and b.frame_ids.size):
+            return None, "no boundary frames"
+        k = max(self.config.overlap, self.config.pair_frames)
+        own: dict = {}
+        for room, sl in ((a, slice(-k, None)), (b, slice(None, k))):
+            for f, image in zip(room.frame_ids[sl].tolist(), room.images[sl]):
+                if int(f) in room.boundary_depth:
+                    own[int(f)] = (room.id, image)
+        side_a = [f for f, (r, _) in own.items() if r == a.id]
+        side_b = [f for f, (r, _) in own.items() if r == b.id]
+        if not side_a or not side_b or max(side_a) >= min(side_b):
+            return None, "no boundary frames in stream order"
+        frames = {f: image for f, (_, image) in own.items()}
+        for room in (a, b):
+            if room.gap_images is not None:
+                for f, image in zip(room.gap_ids.tolist(), room.gap_images):
+                    if max(side_a) < int(f) < min(side_b):
+                        frames.setdefault(int(f), image)
+        ids = onp.asarray(sorted(frames), onp.int64)
+        recon, why = reconstruct_batch(self.reconstructor, onp.stack([frames[int(f)] for f in ids]), ids,
+                                       self.config.min_registered_frames, self._front_end, partial=True)
+        if recon is None:
+            return None, f"boundary window of {ids.size} frames: {why}"
+        w_ids = onp.asarray(recon.frame_ids).tolist()
+        w_pose = onp.asarray(recon.poses.as_matrix(), onp.float64)
+        w_depth = onp.asarray(recon.depth)
+
+        def units(room: RoomFrames, side: List[int]) -> Tuple[List[int], Optional[float]]:
+            got = [f for f in side if f in w_ids]
+            r = [x for f in got if (x := depth_ratio(room.boundary_depth[f], w_depth[w_ids.index(f)])) is not None]
+            return got, (float(onp.median(r)) if r else None)
+
+        got_a, s_a = units(a, side_a)
+        got_b, s_b = units(b, side_b)
+        if not got_a or not got_b:
+            return None, (f"boundary window of {ids.size} frames registered {len(got_a)} of room {a.id}'s "
+                          f"and {len(got_b)} of room {b.id}'s")
+        if s_a is None or s_b is None or not (s_a > 0 and s_b > 0):
+            return None, f"boundary window of {ids.size} frames: no depth ratio to both rooms"
+        p_ids, q_ids, t_pq = [], [], []
+        for p in got_a:
+            for q in got_b:
+                rel = onp.linalg.inv(w_pose[w_ids.index(p)]) @ w_pose[w_ids.index(q)]
+                m = onp.eye(4)
+                m[:3, :3] = (s_a / s_b) * rel[:3, :3]
+                m[:3, 3] = s_a * rel[:3, 3]
+                p_ids.append(p)
+                q_ids.append(q)
+                t_pq.append(onp.asarray(Sim3.from_matrix(jnp.asarray(m)).wxyz_xyz_logs, onp.float64))
+        note = (f"boundary window of {ids.size} frames ({len(w_ids)} registered): "
+                f"{len(got_a)} x {len(got_b)} pairs")
+        return (onp.asarray(p_ids, onp.int64), onp.asarray(q_ids, onp.int64), onp.stack(t_pq)), note
+
     def estimate(self, a: RoomFrames, b: RoomFrames, bridge: bool, unit_ratios: List[float]
                  ) -> Tuple[onp.ndarray, onp.ndarray, EdgePairs]:
         """Transition edge ``a -> b`` (eq. 2): ``(measured (8,), sqrt_info (7, 7), pairs)``
@@ -137,12 +221,34 @@ class EdgeEstimator:
         def stored(inliers: int, why: str) -> EdgePairs:
             return EdgePairs(a.id, b.id, -1, p_ids, q_ids, t_pq, valid, inliers=inliers, note=why)
 
+        turn, extra = None, ""
+        if fused is None and not bridge and cfg.weak_edge_prior:
+            turn = self.turn_across(a, b)
+        if fused is None and not bridge and cfg.boundary_window:
+            window, w_note = self.window_pairs(a, b)
+            if window is None:
+                extra = w_note
+            else:
+                w_p, w_q, w_t = window
+                w_valid = onp.ones(w_p.size, bool)
+                w_fused = fuse_stored_pairs(a.frame_ids, a.local_poses, b.frame_ids, b.local_poses, w_p, w_q,
+                                            w_t, w_valid, ratio, self.max_pairs(), 2 * cfg.max_batch, self.fusion)
+                off = None if w_fused is None or turn is None else _turn_error(a, b, w_fused.measured, turn[0])
+                if w_fused is not None and (off is None or off <= cfg.boundary_window_turn_tolerance):
+                    if off is not None:
+                        w_note += f", {onp.degrees(off):.1f} deg from the chained turns"
+                    return (host(w_fused.measured.wxyz_xyz_logs, onp.float64), host(w_fused.sqrt_info, onp.float64),
+                            EdgePairs(a.id, b.id, -1, w_p, w_q, w_t, w_valid,
+                                      inliers=int(w_fused.inlier_count), note=w_note))
+                if off is not None:
+                    extra = f"the boundary window turns {onp.degrees(off):.0f} deg away from the chained turns"
         if bridge and fused is None:
             measured, info, desc = motion_prior(a.frame_ids, a.local_poses, b.frame_ids, b.local_poses,
                                                 unit_ratio_sigma(unit_ratios), cfg.gap_sigma)
             return measured, info, stored(0, desc + (f" ({note})" if note else ""))
         if fused is None:
             note = note or ("bridge over a failed room: no valid pair" if bridge else "no valid pair")
+            note += f"; {extra}" if extra else ""
             if bridge or not cfg.weak_edge_prior or not (a.frame_ids.size and b.frame_ids.size):
                 measured = _IDENTITY.copy()
                 if ratio is not None:
@@ -151,7 +257,6 @@ class EdgeEstimator:
             # Consecutive rooms: b's first camera where a's last one was (the frames are
             # adjacent in the stream), in the rooms' unit ratio where the shared frames
             # measure it, rather than the identity between two unrelated room frames.
-            turn = self.turn_across(a, b)
             measured, sqrt_info, desc = weak_motion_prior(a, b, ratio, unit_ratio_sigma(unit_ratios),
                                                           cfg.gap_sigma, turn)
             return measured, sqrt_info, stored(0, f"weak edge ({note}); {desc}")

@@ -455,7 +455,8 @@ class StreamingMapper:
             return None
         res: MergeResult = merge_loop_closure(
             self.state.scene.rooms, self.state.database, old, new, {r.id: r for r in live},
-            [p for p in self.pairs if p.slot >= 0], self._reconstruct, self._loop_params)
+            [p for p in self.pairs if p.slot >= 0], lambda im, ids: self._reconstruct(im, ids, partial=True),
+            self._loop_params)
         if not res.accepted:
             self.merge_rejections.append((old.id, new.id, res.reason))
             return None  # verification failed: the state is unchanged

@@ -7,7 +7,10 @@ revisits a stored one, :func:`merge_loop_closure`
    ``max_batch``, keeping each room's first and last ``keep_boundary`` frames and the
    frames of the stored pairs of every edge of either room (:func:`merged_batch`);
    the merged room must start at the old room's first frame (its anchor);
-2. **reconstructs** it once (the one model call of a merge);
+2. **reconstructs** it once (the one model call of a merge); frames the model leaves
+   unregistered are dropped from the merged room (``reconstruct`` returns only the
+   registered ones, re-anchored on the first), as in a room batch; a frame of the old
+   room must register first (the merged room's frame is that camera);
 3. **verifies** it geometrically (:func:`lexisg_jax.rooms.merge_check.merge_disagreement`):
    it agrees with each room's own reconstruction, and the two visits overlap in it;
 4. **re-estimates every edge** of either room against the merged room from the
@@ -15,7 +18,8 @@ revisits a stored one, :func:`merge_loop_closure`
    scale ratio from the depth of shared frames); edges to the same neighbour in the
    same direction become one edge from their newest ``max_pairs`` pairs; an edge
    between the two merged rooms disappears;
-5. places the merged room at the old room's pose times the two reconstructions'
+5. places the merged room at the old room's pose times its first camera's pose in the
+   old room (the identity where the old anchor registered) times the two reconstructions'
    unit ratio, and applies the graph surgery (:func:`apply_merge`: both nodes
    replaced by one, every re-estimated edge added as
    :data:`~lexisg_jax.graph.EdgeKind.LOOP_CLOSURE`) and updates the database.
@@ -181,7 +185,8 @@ def merge_loop_closure(
     ``rooms`` maps room id -> room for every neighbour of either room; ``edges`` are the
     live edges of the map (those of either room are re-estimated); ``reconstruct``
     maps ``(images (F, H, W, 3), stream ids (F,))`` to ``(reconstruction, "")`` or
-    ``(None, why)`` (it must not raise for a model failure). Both rooms must be stored
+    ``(None, why)`` (it must not raise for a model failure); the reconstruction may hold
+    only the frames that registered, in the given order. Both rooms must be stored
     in ``database`` under their nodes; on acceptance they are replaced by the merged
     room's node.
     """
@@ -201,6 +206,14 @@ def merge_loop_closure(
     recon, why = reconstruct(images, ids)
     if recon is None:
         return reject(f"reconstruction failed: {why}")
+    got = onp.asarray(recon.frame_ids)
+    if got.size != ids.size:  # frames the model left unregistered were dropped from it
+        keep = onp.isin(ids, got)
+        if not onp.array_equal(ids[keep], got):
+            return reject("the reconstruction returned frames that are not the merged batch's")
+        if not keep.any() or int(ids[keep][0]) not in set(old.frame_ids.tolist()):
+            return reject("no frame of the old room registered ahead of the new room's in the merged batch", recon)
+        pos, ids, images = pos[keep], ids[keep], images[keep]
     why = merge_disagreement(
         ids, _host(recon.poses.wxyz_xyz_logs), _host(recon.depth), _host(recon.intrinsics), images,
         old.frame_ids, old.local_poses, new.frame_ids, new.local_poses,
@@ -248,9 +261,12 @@ def merge_loop_closure(
         on_nodes.append(dataclasses.replace(edge, a=k.node if into_new else NEW_ROOM,
                                             b=NEW_ROOM if into_new else k.node))
 
+    # The merged room's frame is its first camera: the old room's anchor, or, where that
+    # frame did not register, the old room's first frame that did (its pose in the old room).
     ratio = scale_ratio(old.boundary_depth, all_depth) or 1.0
     rel = Sim3(jnp.asarray([1.0, 0, 0, 0, 0, 0, 0, onp.log(ratio)]))
-    pose = Sim3(jnp.asarray(onp.asarray(graph.poses.wxyz_xyz_logs)[old.node])) @ rel
+    first = Sim3(jnp.asarray(_host(old.local_poses[list(old.frame_ids.tolist()).index(int(ids[0]))])))
+    pose = Sim3(jnp.asarray(onp.asarray(graph.poses.wxyz_xyz_logs)[old.node])) @ first @ rel
     new_graph, node = apply_merge(graph, old.node, new.node, pose, on_nodes)
     node = int(node)
     feats = onp.concatenate([old.features, new.features])[pos]
