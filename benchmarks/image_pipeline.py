@@ -4,6 +4,10 @@ Run from the repository root (needs the ``image`` extra)::
 
     python benchmarks/image_pipeline.py --quick                       # 2 worlds of 3 rooms
     python benchmarks/image_pipeline.py --scenes 10 --rooms 5         # the many-world run
+    # the same worlds split over two processes, then one report:
+    python benchmarks/image_pipeline.py --first-seed 1 --scenes 5 --rooms 5 --json a.json
+    python benchmarks/image_pipeline.py --first-seed 6 --scenes 5 --rooms 5 --json b.json
+    python benchmarks/image_pipeline.py --rooms 5 --merge-json a.json b.json
 
 Per world (seed ``s``: world and walkthrough seeded by ``s``; textured, lit procedural
 apartments rendered by ray casting, i.e. SIMULATED worlds), both front ends map the
@@ -14,7 +18,9 @@ same rendered frames with the same mapper (rooms mode, loop closure on, objects 
   frames' matches support; plane-sweep depth whose pixels join the room clouds,
   pixel-novelty room cues); intrinsics given (the renderer's camera), as a calibrated
   camera would be;
-  consecutive rooms without a valid pair linked by a motion prior
+  consecutive rooms without a valid pair linked by one reconstruction of their boundary
+  window where it registers frames of both and agrees with the chained turns
+  (``MapperConfig.boundary_window``), else by a motion prior
   (``MapperConfig.weak_edge_prior``), optionally a length cut (``--max-room-frames``);
 * ``simulated``: :mod:`models.simulated` (ground truth with model-like noise), batch 60.
 
@@ -22,7 +28,9 @@ Metrics (``benchmarks/paper_tables.py``'s functions): keyframe ATE RMSE after a 
 alignment (evo's method); chamfer distance per GT room (mean over rooms); room
 precision / recall, Hydra's and HOV-SG's variants, over spaces (rooms that a length cut
 split are one space: ``MapResult.room_groups``); for the image front end also the
-share of batch frames that registered and the per-room reconstruction ATE after a
+share of room-batch frames that registered (reconstruction calls on frames an earlier call
+already held, boundary windows and merges, are timed but not counted; the share over every
+call is reported beside it) and the per-room reconstruction ATE after a
 Sim(3) alignment of that room's poses alone, as a share of the room's diagonal (room of
 most of the batch's frames; median over rooms). Frames/s: stream frames over the wall
 time of the mapping call (front end + mapper; rendering excluded). The ground truth
@@ -219,8 +227,68 @@ def run_front_end(scene: Any, name: str, base: MapperConfig) -> Dict[str, Any]:
         ch = [v[0] for v in chamfer_rooms(scene, run, icp=False).values() if v is not None]
         out["chamfer"] = float(onp.mean(ch)) if ch else None
         out.update(room_metrics(scene, run))
+        out["edge_errors"] = edge_errors(run.result, scene.walk.poses_c2w)
+        out["edges_over_10deg"] = sum(rot > 10.0 for v in out["edge_errors"].values() for rot, _ in v)
         out["live_rooms"] = len(run.result.live_rooms())
         out["failed_rooms"] = len(run.result.failed_rooms())
+    return out
+
+
+EDGE_KINDS = ("pairs", "boundary window", "motion prior, consecutive rooms", "over a failed room", "merge")
+
+
+def _edge_kind(note: str) -> str:
+    if not note:
+        return "pairs"
+    if note.startswith("boundary window"):
+        return "boundary window"
+    if note.startswith("weak edge"):
+        return "motion prior, consecutive rooms"
+    if note.startswith("re-estimated"):
+        return "merge"
+    return "over a failed room"
+
+
+def _room_fit(frame_ids: onp.ndarray, local_poses: onp.ndarray, gt: onp.ndarray) -> Optional[onp.ndarray]:
+    """Room-to-world Sim(3) matrix of one room against the ground truth: the rotation
+    from the cameras' orientations, scale and translation from their centres; None with
+    fewer than two frames or no spread of the centres."""
+    from lexisg_jax.sim3 import Sim3
+
+    if frame_ids.size < 2 or local_poses.shape[0] != frame_ids.size:
+        return None
+    T = onp.asarray(Sim3(onp.asarray(local_poses, onp.float64)).as_matrix())
+    a, b = T[:, :3, 3], gt[frame_ids, :3, 3]
+    U, _, Vt = onp.linalg.svd(sum(gt[i, :3, :3] @ T[k, :3, :3].T for k, i in enumerate(frame_ids)))
+    R = U @ onp.diag([1.0, 1.0, onp.linalg.det(U @ Vt)]) @ Vt
+    ac, bc = a - a.mean(0), b - b.mean(0)
+    if (ac ** 2).sum() < 1e-9:
+        return None
+    scale = float((bc * (ac @ R.T)).sum() / (ac ** 2).sum())
+    W = onp.eye(4)
+    W[:3, :3], W[:3, 3] = scale * R, b.mean(0) - scale * R @ a.mean(0)
+    return W
+
+
+def edge_errors(result: Any, gt_c2w: onp.ndarray) -> Dict[str, List[List[float]]]:
+    """Per kind of live transition edge (:data:`EDGE_KINDS`), ``[rotation error (deg),
+    translation error (m)]`` of each edge against the relative pose of its two rooms' own
+    ground-truth fits (:func:`_room_fit`); edges of a room without a fit are left out."""
+    from lexisg_jax.graph import EdgeKind
+    from lexisg_jax.sim3 import Sim3
+
+    fits = {r.id: _room_fit(onp.asarray(r.frame_ids), onp.asarray(r.local_poses), gt_c2w)
+            for r in result.live_rooms()}
+    out: Dict[str, List[List[float]]] = {k: [] for k in EDGE_KINDS}
+    for e in result.live_edges():
+        wa, wb = fits.get(e.a), fits.get(e.b)
+        if e.kind != EdgeKind.TRANSITION or wa is None or wb is None:
+            continue
+        z = onp.asarray(Sim3(onp.asarray(e.measured, onp.float64)).as_matrix())
+        z_gt = onp.linalg.inv(wa) @ wb
+        r_m, r_g = (m[:3, :3] / onp.cbrt(onp.linalg.det(m[:3, :3])) for m in (z, z_gt))
+        rot = float(onp.degrees(onp.arccos(onp.clip((onp.trace(r_m.T @ r_g) - 1.0) / 2.0, -1.0, 1.0))))
+        out[_edge_kind(e.note)].append([rot, float(onp.linalg.norm(wa[:3, :3] @ (z[:3, 3] - z_gt[:3, 3])))])
     return out
 
 
@@ -267,6 +335,7 @@ def front_end_table(per: Dict[int, Dict[str, Dict[str, Any]]], names: List[str])
             ("registered-frame share (every reconstruction call)", "registered_all_calls", "min"),
             ("reconstruction calls on frames already held (windows, merges)", "rereconstructions", "max"),
             ("room ATE / room diagonal (median)", "room_ate_share", "max"),
+            ("transition edges more than 10 degrees off", "edges_over_10deg", "max"),
             ("rooms in the map", "live_rooms", "min"), ("failed rooms", "failed_rooms", "max"),
             ("frames/s (front end + mapper), wall", "fps", "min"),
             ("frames/s (front end + mapper), CPU time", "cpu_fps", "min"),
@@ -276,6 +345,19 @@ def front_end_table(per: Dict[int, Dict[str, Dict[str, Any]]], names: List[str])
                                                   for n in names) + " |")
     lines.append("")
     lines.append("Entries: mean ± standard deviation (median, worst; worlds with a value / worlds). X: no value.")
+    for n in names:
+        runs = [per[s_][n] for s_ in per if n in per[s_] and per[s_][n].get("edge_errors")]
+        if not runs:
+            continue
+        lines += ["", f"Transition edges of the `{n}` column against the ground truth, all worlds together "
+                  "(each edge against the relative pose of its two rooms' own Sim(3) fits to the ground truth):", "",
+                  "| link | edges | rotation error, median (deg) | worst (deg) | over 10 deg | translation error, "
+                  "median (m) |", "|---|---|---|---|---|---|"]
+        for kind in EDGE_KINDS:
+            v = onp.asarray([x for r in runs for x in r["edge_errors"].get(kind, [])], float).reshape(-1, 2)
+            if v.shape[0]:
+                lines.append(f"| {kind} | {v.shape[0]} | {onp.median(v[:, 0]):.1f} | {v[:, 0].max():.1f} | "
+                             f"{int((v[:, 0] > 10).sum())} | {onp.median(v[:, 1]):.2f} |")
     staged = [per[s_]["image"] for s_ in per if "image" in per[s_] and per[s_]["image"].get("stages")]
     if staged:
         frames = sum(r["frames"] for r in staged)
@@ -375,6 +457,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--front-ends", default="image,simulated")
     p.add_argument("--out", default=None, help="write the markdown report here too")
     p.add_argument("--scene-cache", default=None, help="keep rendered worlds here (pickles) for reruns")
+    p.add_argument("--no-boundary-window", action="store_true",
+                   help="image column without the boundary-window links (MapperConfig.boundary_window off)")
     p.add_argument("--json", default=None, help="write the per-world results here too (rewritten after every world)")
     p.add_argument("--merge-json", nargs="+", default=None, metavar="FILE",
                    help="print the report of the worlds in these --json files (runs split over processes) and exit")
@@ -385,7 +469,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--pair-frames", type=int, default=IMAGE_MAPPER["pair_frames"],
                    help="image column: boundary frames per room for transition pairs")
     args = p.parse_args(argv)
-    IMAGE_MAPPER.update(max_room_frames=args.max_room_frames, pair_frames=args.pair_frames)
+    IMAGE_MAPPER.update(max_room_frames=args.max_room_frames, pair_frames=args.pair_frames,
+                        boundary_window=not args.no_boundary_window)
     if args.quick:
         args.scenes, args.rooms = 2, 3
     args.revisits, args.texture_size, args.gt_points, args.openlex3d_density = 1, 256, 60_000, 20.0
