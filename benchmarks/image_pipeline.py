@@ -228,6 +228,9 @@ def run_front_end(scene: Any, name: str, base: MapperConfig) -> Dict[str, Any]:
         out["chamfer"] = float(onp.mean(ch)) if ch else None
         out.update(room_metrics(scene, run))
         out["edge_errors"] = edge_errors(run.result, scene.walk.poses_c2w)
+        out["edge_notes"] = [e.note[:200] for e in run.result.live_edges() if e.note]
+        out["merges"] = sum(1 for r in run.result.rooms if r.merged_from)
+        out["merge_rejections"] = [why[:120] for _, _, why in run.result.merge_rejections]
         out["edges_over_10deg"] = sum(rot > 10.0 for v in out["edge_errors"].values() for rot, _ in v)
         out["live_rooms"] = len(run.result.live_rooms())
         out["failed_rooms"] = len(run.result.failed_rooms())
@@ -336,7 +339,7 @@ def front_end_table(per: Dict[int, Dict[str, Dict[str, Any]]], names: List[str])
             ("reconstruction calls on frames already held (windows, merges)", "rereconstructions", "max"),
             ("room ATE / room diagonal (median)", "room_ate_share", "max"),
             ("transition edges more than 10 degrees off", "edges_over_10deg", "max"),
-            ("rooms in the map", "live_rooms", "min"), ("failed rooms", "failed_rooms", "max"),
+            ("rooms in the map", "live_rooms", "min"), ("loop-closure merges accepted", "merges", "min"), ("failed rooms", "failed_rooms", "max"),
             ("frames/s (front end + mapper), wall", "fps", "min"),
             ("frames/s (front end + mapper), CPU time", "cpu_fps", "min"),
             ("load average during the run (1 min, at its end)", "load", "max")]

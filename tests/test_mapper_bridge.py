@@ -373,6 +373,13 @@ def test_consecutive_rooms_without_a_valid_pair_are_linked_by_a_reconstruction_o
     assert pairs.p_ids.size == 9 and set(pairs.p_ids.tolist()) == {7, 8, 9}
     onp.testing.assert_allclose(onp.asarray(Sim3(jnp.asarray(measured)).as_matrix()), truth, atol=1e-6)
     assert onp.all(onp.isfinite(info))
+    # Without a depth ratio to room b (no valid depth), its units come from camera distances.
+    depth_b = b.boundary_depth
+    b.boundary_depth = {f: onp.zeros_like(d) for f, d in depth_b.items()}
+    measured, _, pairs = est.estimate(a, b, False, [0.0])
+    assert pairs.note.endswith("units by depth and camera distances"), pairs.note
+    onp.testing.assert_allclose(onp.asarray(Sim3(jnp.asarray(measured)).as_matrix()), truth, atol=1e-6)
+    b.boundary_depth = depth_b
     # The window's own anchor and units do not matter; its unregistered frames are skipped.
     front = _WindowFrontEnd(cams, scale=0.01)
     b.images[0, 0, 0, 0] = 255  # frame 14 does not register in the window
@@ -428,3 +435,14 @@ def test_a_boundary_window_that_turns_away_from_the_chained_turns_is_refused():
     loose = dataclasses.replace(cfg, boundary_window_turn_tolerance=1.1)
     est = EdgeEstimator(_WindowAndTurns(cams, 0.3), loose, EdgeFusionParams(min_inliers=2), contextlib.nullcontext)
     assert est.estimate(a, b, False, [0.0])[2].note.startswith("boundary window")
+
+
+def test_centre_ratio_is_the_ratio_of_camera_distances_over_pairs_far_enough_apart():
+    from lexisg_jax.mapper.edge_estimation import centre_ratio
+
+    c = onp.array([[0.0, 0, 0], [1.0, 0, 0], [1.0, 2.0, 0], [1.001, 2.0, 0]])
+    assert centre_ratio(c, c / 4.0, 0.5) == pytest.approx(4.0)
+    # Distances under the threshold are left out; without any pair left, nothing.
+    assert centre_ratio(c[2:], c[2:] / 4.0, 0.5) is None
+    assert centre_ratio(c[:1], c[:1], 0.0) is None
+    assert centre_ratio(c, onp.zeros_like(c), 0.0) is None  # the other reconstruction has no baseline

@@ -17,7 +17,9 @@ the front end reconstructs one short batch of ``a``'s last boundary frames, the
 unregistered frames between the two rooms and ``b``'s first boundary frames. Where that
 window registers frames of both rooms, its camera poses give the pairs
 ``T_pq = T_wp^-1 T_wq`` across the gap, in each room's units by the depth ratio of the
-frames each room shares with the window, and they are fused as any pairs. Where the
+frames each room shares with the window (where their depth maps share no valid pixel, by
+the ratio of the distances between those frames' camera centres, :func:`centre_ratio`),
+and they are fused as any pairs. Where the
 front end also measures the turns across the gap (``weak_edge_prior`` with a
 :class:`~lexisg_jax.protocols.TurnEstimator`), a window whose edge turns ``b``'s first
 camera more than ``boundary_window_turn_tolerance`` away from the chained turns is refused.
@@ -42,6 +44,23 @@ from .config import MapperConfig
 from .store import EdgePairs, RoomFrames, host
 
 __all__ = ["EdgeEstimator"]
+
+
+_MIN_BASELINE = 0.05
+"""Camera-distance unit ratios use pairs of cameras at least this share of the room's
+camera-path extent apart."""
+
+
+def centre_ratio(c_room: onp.ndarray, c_other: onp.ndarray, min_distance: float) -> Optional[float]:
+    """Units of a room per unit of another reconstruction of the same cameras: the median
+    ratio of the distances between camera centres (``(N, 3)`` each, the same cameras in
+    the same order) over the pairs at least ``min_distance`` apart in the room (and apart
+    at all in the other); None without such a pair."""
+    i, j = onp.triu_indices(c_room.shape[0], 1)
+    d_room = onp.linalg.norm(c_room[i] - c_room[j], axis=1)
+    d_other = onp.linalg.norm(c_other[i] - c_other[j], axis=1)
+    ok = (d_room >= min_distance) & (d_room > 0) & (d_other > 1e-12)
+    return float(onp.median(d_room[ok] / d_other[ok])) if ok.any() else None
 
 
 def _turn_error(a: RoomFrames, b: RoomFrames, measured: Sim3, turn: onp.ndarray) -> float:
@@ -179,18 +198,25 @@ class EdgeEstimator:
         w_pose = onp.asarray(recon.poses.as_matrix(), onp.float64)
         w_depth = onp.asarray(recon.depth)
 
-        def units(room: RoomFrames, side: List[int]) -> Tuple[List[int], Optional[float]]:
+        def units(room: RoomFrames, side: List[int]) -> Tuple[List[int], Optional[float], str]:
             got = [f for f in side if f in w_ids]
             r = [x for f in got if (x := depth_ratio(room.boundary_depth[f], w_depth[w_ids.index(f)])) is not None]
-            return got, (float(onp.median(r)) if r else None)
+            if r:
+                return got, float(onp.median(r)), "depth"
+            row = {int(f): k for k, f in enumerate(room.frame_ids.tolist())}
+            c_room = onp.asarray(room.local_poses, onp.float64)[:, 4:7]
+            ratio = centre_ratio(c_room[[row[f] for f in got]], w_pose[[w_ids.index(f) for f in got], :3, 3],
+                                 _MIN_BASELINE * float(onp.ptp(c_room, axis=0).max(initial=0.0)))
+            return got, ratio, "camera distances"
 
-        got_a, s_a = units(a, side_a)
-        got_b, s_b = units(b, side_b)
+        got_a, s_a, how_a = units(a, side_a)
+        got_b, s_b, how_b = units(b, side_b)
         if not got_a or not got_b:
             return None, (f"boundary window of {ids.size} frames registered {len(got_a)} of room {a.id}'s "
                           f"and {len(got_b)} of room {b.id}'s")
         if s_a is None or s_b is None or not (s_a > 0 and s_b > 0):
-            return None, f"boundary window of {ids.size} frames: no depth ratio to both rooms"
+            return None, (f"boundary window of {ids.size} frames: the units of room "
+                          f"{a.id if s_a is None else b.id} are not observed (no depth ratio, no baseline)")
         p_ids, q_ids, t_pq = [], [], []
         for p in got_a:
             for q in got_b:
@@ -203,6 +229,8 @@ class EdgeEstimator:
                 t_pq.append(onp.asarray(Sim3.from_matrix(jnp.asarray(m)).wxyz_xyz_logs, onp.float64))
         note = (f"boundary window of {ids.size} frames ({len(w_ids)} registered): "
                 f"{len(got_a)} x {len(got_b)} pairs")
+        if "camera distances" in (how_a, how_b):
+            note += f", units by {how_a} and {how_b}"
         return (onp.asarray(p_ids, onp.int64), onp.asarray(q_ids, onp.int64), onp.stack(t_pq)), note
 
     def estimate(self, a: RoomFrames, b: RoomFrames, bridge: bool, unit_ratios: List[float]
@@ -240,7 +268,9 @@ class EdgeEstimator:
                     return (host(w_fused.measured.wxyz_xyz_logs, onp.float64), host(w_fused.sqrt_info, onp.float64),
                             EdgePairs(a.id, b.id, -1, w_p, w_q, w_t, w_valid,
                                       inliers=int(w_fused.inlier_count), note=w_note))
-                if off is not None:
+                if w_fused is None:
+                    extra = f"{w_note}: its pairs do not fuse with the rooms' own poses"
+                elif off is not None:
                     extra = f"the boundary window turns {onp.degrees(off):.0f} deg away from the chained turns"
         if bridge and fused is None:
             measured, info, desc = motion_prior(a.frame_ids, a.local_poses, b.frame_ids, b.local_poses,
