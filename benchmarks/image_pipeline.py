@@ -358,6 +358,7 @@ def front_end_table(per: Dict[int, Dict[str, Dict[str, Any]]], names: List[str])
                   "median (m) |", "|---|---|---|---|---|---|"]
         for kind in EDGE_KINDS:
             v = onp.asarray([x for r in runs for x in r["edge_errors"].get(kind, [])], float).reshape(-1, 2)
+            v = v[onp.isfinite(v).all(axis=1)]  # an edge whose room fit is degenerate has no error
             if v.shape[0]:
                 lines.append(f"| {kind} | {v.shape[0]} | {onp.median(v[:, 0]):.1f} | {v[:, 0].max():.1f} | "
                              f"{int((v[:, 0] > 10).sum())} | {onp.median(v[:, 1]):.2f} |")
