@@ -18,10 +18,11 @@ same rendered frames with the same mapper (rooms mode, loop closure on, objects 
   frames' matches support; plane-sweep depth whose pixels join the room clouds,
   pixel-novelty room cues); intrinsics given (the renderer's camera), as a calibrated
   camera would be;
-  consecutive rooms without a valid pair linked by one reconstruction of their boundary
-  window where it registers frames of both and agrees with the chained turns
-  (``MapperConfig.boundary_window``), else by a motion prior
-  (``MapperConfig.weak_edge_prior``), optionally a length cut (``--max-room-frames``);
+  consecutive rooms without a valid pair linked by a motion prior
+  (``MapperConfig.weak_edge_prior``), or with ``--boundary-window on`` first by one
+  reconstruction of their boundary window where it registers frames of both and agrees
+  with the chained turns (``MapperConfig.boundary_window``), optionally a length cut
+  (``--max-room-frames``);
 * ``simulated``: :mod:`models.simulated` (ground truth with model-like noise), batch 60.
 
 Metrics (``benchmarks/paper_tables.py``'s functions): keyframe ATE RMSE after a Sim(3)
@@ -461,8 +462,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--front-ends", default="image,simulated")
     p.add_argument("--out", default=None, help="write the markdown report here too")
     p.add_argument("--scene-cache", default=None, help="keep rendered worlds here (pickles) for reruns")
-    p.add_argument("--no-boundary-window", action="store_true",
-                   help="image column without the boundary-window links (MapperConfig.boundary_window off)")
+    p.add_argument("--boundary-window", choices=("on", "off"), default="on" if IMAGE_BOUNDARY_WINDOW else "off",
+                   help="image column with or without the boundary-window links (MapperConfig.boundary_window)")
     p.add_argument("--json", default=None, help="write the per-world results here too (rewritten after every world)")
     p.add_argument("--merge-json", nargs="+", default=None, metavar="FILE",
                    help="print the report of the worlds in these --json files (runs split over processes) and exit")
@@ -474,7 +475,7 @@ def main(argv: Optional[List[str]] = None) -> int:
                    help="image column: boundary frames per room for transition pairs")
     args = p.parse_args(argv)
     IMAGE_MAPPER.update(max_room_frames=args.max_room_frames, pair_frames=args.pair_frames,
-                        boundary_window=not args.no_boundary_window)
+                        boundary_window=args.boundary_window == "on")
     if args.quick:
         args.scenes, args.rooms = 2, 3
     args.revisits, args.texture_size, args.gt_points, args.openlex3d_density = 1, 256, 60_000, 20.0

@@ -28,10 +28,11 @@ IMAGE_BATCH = 60
 #: prior (``MapperConfig.weak_edge_prior``, its rotation measured across the unregistered
 #: frames between them) rather than by the identity between two unrelated room frames.
 IMAGE_WEAK_EDGE_PRIOR = True
-#: Before that prior, the image front end reconstructs the boundary window between the two
-#: rooms and links them by its poses where it registers frames of both
-#: (``MapperConfig.boundary_window``).
-IMAGE_BOUNDARY_WINDOW = True
+#: The boundary-window link (``MapperConfig.boundary_window``) stays off for the image front
+#: end: on ten rendered worlds it linked 15 of 65 such boundaries, closer in translation
+#: than the motion prior (median 0.13 against 0.98 m) but with 5 of 15 more than 10 degrees
+#: off, and side by side on five worlds the map ATE was no better (2.72 against 2.66 m).
+IMAGE_BOUNDARY_WINDOW = False
 
 
 class UserError(LexisgError):
