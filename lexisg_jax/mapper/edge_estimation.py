@@ -39,7 +39,7 @@ from ..rooms.edges import depth_ratio, fuse_stored_pairs, scale_ratio
 from ..rooms.transition_edges import EdgeFusionParams
 from ..sim3 import Sim3
 from .room_batch import reconstruct_batch
-from .bridge import motion_prior, release_scale, unit_ratio_sigma, weak_motion_prior
+from .bridge import _angle, motion_prior, release_scale, unit_ratio_sigma, weak_motion_prior
 from .config import MapperConfig
 from .store import EdgePairs, RoomFrames, host
 
@@ -69,10 +69,10 @@ def _turn_error(a: RoomFrames, b: RoomFrames, measured: Sim3, turn: onp.ndarray)
     last, first = int(onp.argmax(a.frame_ids)), int(onp.argmin(b.frame_ids))
     cam_a = Sim3(jnp.asarray(onp.asarray(a.local_poses[last], onp.float64)))
     cam_b = Sim3(jnp.asarray(onp.asarray(b.local_poses[first], onp.float64)))
-    rel = onp.asarray((cam_a.inverse() @ measured @ cam_b).as_matrix(), onp.float64)[:3, :3]
-    rel = rel / onp.cbrt(onp.linalg.det(rel))
-    cos = (onp.trace(rel @ onp.asarray(turn).T) - 1.0) / 2.0
-    return float(onp.arccos(onp.clip(cos, -1.0, 1.0)))
+    link = onp.eye(4)
+    link[:3, :3] = turn
+    rel = onp.asarray((cam_a.inverse() @ measured @ cam_b).wxyz_xyz_logs, onp.float64)[:4]
+    return _angle(rel / onp.linalg.norm(rel), onp.asarray(Sim3.from_matrix(jnp.asarray(link)).wxyz_xyz_logs)[:4])
 
 
 class EdgeEstimator:
@@ -194,18 +194,18 @@ class EdgeEstimator:
                                        self.config.min_registered_frames, self._front_end, partial=True)
         if recon is None:
             return None, f"boundary window of {ids.size} frames: {why}"
-        w_ids = onp.asarray(recon.frame_ids).tolist()
+        w_row = {int(f): k for k, f in enumerate(onp.asarray(recon.frame_ids).tolist())}
         w_pose = onp.asarray(recon.poses.as_matrix(), onp.float64)
         w_depth = onp.asarray(recon.depth)
 
         def units(room: RoomFrames, side: List[int]) -> Tuple[List[int], Optional[float], str]:
-            got = [f for f in side if f in w_ids]
-            r = [x for f in got if (x := depth_ratio(room.boundary_depth[f], w_depth[w_ids.index(f)])) is not None]
+            got = [f for f in side if f in w_row]
+            r = [x for f in got if (x := depth_ratio(room.boundary_depth[f], w_depth[w_row[f]])) is not None]
             if r:
                 return got, float(onp.median(r)), "depth"
             row = {int(f): k for k, f in enumerate(room.frame_ids.tolist())}
             c_room = onp.asarray(room.local_poses, onp.float64)[:, 4:7]
-            ratio = centre_ratio(c_room[[row[f] for f in got]], w_pose[[w_ids.index(f) for f in got], :3, 3],
+            ratio = centre_ratio(c_room[[row[f] for f in got]], w_pose[[w_row[f] for f in got], :3, 3],
                                  _MIN_BASELINE * float(onp.ptp(c_room, axis=0).max(initial=0.0)))
             return got, ratio, "camera distances"
 
@@ -220,18 +220,42 @@ class EdgeEstimator:
         p_ids, q_ids, t_pq = [], [], []
         for p in got_a:
             for q in got_b:
-                rel = onp.linalg.inv(w_pose[w_ids.index(p)]) @ w_pose[w_ids.index(q)]
+                rel = onp.linalg.inv(w_pose[w_row[p]]) @ w_pose[w_row[q]]
                 m = onp.eye(4)
                 m[:3, :3] = (s_a / s_b) * rel[:3, :3]
                 m[:3, 3] = s_a * rel[:3, 3]
                 p_ids.append(p)
                 q_ids.append(q)
                 t_pq.append(onp.asarray(Sim3.from_matrix(jnp.asarray(m)).wxyz_xyz_logs, onp.float64))
-        note = (f"boundary window of {ids.size} frames ({len(w_ids)} registered): "
+        note = (f"boundary window of {ids.size} frames ({len(w_row)} registered): "
                 f"{len(got_a)} x {len(got_b)} pairs")
         if "camera distances" in (how_a, how_b):
             note += f", units by {how_a} and {how_b}"
         return (onp.asarray(p_ids, onp.int64), onp.asarray(q_ids, onp.int64), onp.stack(t_pq)), note
+
+    def _window_edge(self, a: RoomFrames, b: RoomFrames, ratio: Optional[float],
+                     turn: Optional[Tuple[onp.ndarray, float, int]]
+                     ) -> Tuple[Optional[Tuple[onp.ndarray, onp.ndarray, EdgePairs]], str]:
+        """The edge ``a -> b`` fused from :meth:`window_pairs` (``(measured, sqrt_info,
+        pairs)``, ""), or ``(None, why not)``; refused where it turns ``b``'s first camera
+        more than ``boundary_window_turn_tolerance`` away from ``turn`` (:meth:`turn_across`)."""
+        cfg = self.config
+        window, note = self.window_pairs(a, b)
+        if window is None:
+            return None, note
+        p_ids, q_ids, t_pq = window
+        valid = onp.ones(p_ids.size, bool)
+        fused = fuse_stored_pairs(a.frame_ids, a.local_poses, b.frame_ids, b.local_poses, p_ids, q_ids, t_pq,
+                                  valid, ratio, self.max_pairs(), 2 * cfg.max_batch, self.fusion)
+        if fused is None:
+            return None, f"{note}: its pairs do not fuse with the rooms' own poses"
+        off = None if turn is None else _turn_error(a, b, fused.measured, turn[0])
+        if off is not None and off > cfg.boundary_window_turn_tolerance:
+            return None, f"the boundary window turns {onp.degrees(off):.0f} deg away from the chained turns"
+        if off is not None:
+            note += f", {onp.degrees(off):.1f} deg from the chained turns"
+        pairs = EdgePairs(a.id, b.id, -1, p_ids, q_ids, t_pq, valid, inliers=int(fused.inlier_count), note=note)
+        return (host(fused.measured.wxyz_xyz_logs, onp.float64), host(fused.sqrt_info, onp.float64), pairs), ""
 
     def estimate(self, a: RoomFrames, b: RoomFrames, bridge: bool, unit_ratios: List[float]
                  ) -> Tuple[onp.ndarray, onp.ndarray, EdgePairs]:
@@ -253,25 +277,9 @@ class EdgeEstimator:
         if fused is None and not bridge and cfg.weak_edge_prior:
             turn = self.turn_across(a, b)
         if fused is None and not bridge and cfg.boundary_window:
-            window, w_note = self.window_pairs(a, b)
-            if window is None:
-                extra = w_note
-            else:
-                w_p, w_q, w_t = window
-                w_valid = onp.ones(w_p.size, bool)
-                w_fused = fuse_stored_pairs(a.frame_ids, a.local_poses, b.frame_ids, b.local_poses, w_p, w_q,
-                                            w_t, w_valid, ratio, self.max_pairs(), 2 * cfg.max_batch, self.fusion)
-                off = None if w_fused is None or turn is None else _turn_error(a, b, w_fused.measured, turn[0])
-                if w_fused is not None and (off is None or off <= cfg.boundary_window_turn_tolerance):
-                    if off is not None:
-                        w_note += f", {onp.degrees(off):.1f} deg from the chained turns"
-                    return (host(w_fused.measured.wxyz_xyz_logs, onp.float64), host(w_fused.sqrt_info, onp.float64),
-                            EdgePairs(a.id, b.id, -1, w_p, w_q, w_t, w_valid,
-                                      inliers=int(w_fused.inlier_count), note=w_note))
-                if w_fused is None:
-                    extra = f"{w_note}: its pairs do not fuse with the rooms' own poses"
-                elif off is not None:
-                    extra = f"the boundary window turns {onp.degrees(off):.0f} deg away from the chained turns"
+            edge, extra = self._window_edge(a, b, ratio, turn)
+            if edge is not None:
+                return edge
         if bridge and fused is None:
             measured, info, desc = motion_prior(a.frame_ids, a.local_poses, b.frame_ids, b.local_poses,
                                                 unit_ratio_sigma(unit_ratios), cfg.gap_sigma)
